@@ -75,7 +75,7 @@ class EnvParams:
         }
         for name, ok in checks.items():
             if not (ok and math.isfinite(float(getattr(self, name) or 0.0))):
-                raise ValueError(f"EnvParams.{name}: invalid value {getattr(self, name)!r}")
+                raise ValueError(f"{name}: value {getattr(self, name)!r} is out of range")
 
 
 @jax.tree_util.register_dataclass
@@ -128,10 +128,10 @@ class HopperEnv:
         period = 1.0 / (params.control_frequency_hz * self.dt)
         if abs(period - round(period)) > 0.01 or round(period) < 1:
             raise ValueError(
-                f"EnvParams.control_frequency_hz: {params.control_frequency_hz} Hz is a control period "
+                f"control_frequency_hz: {params.control_frequency_hz} Hz is a control period "
                 f"of {period:.3f} simulation steps of {self.dt * 1e3:g} ms; it must be a whole number"
             )
-        self.action_repeat = int(round(period))
+        self.action_repeat = round(period)
         self.model = mjx.put_model(m)
 
         key = m.key("drop")

@@ -1,0 +1,208 @@
+"""Augmented Random Search (Mania, Guy, Recht 2018) for a static linear policy, on batched MJX rollouts.
+
+One ARS iteration is one jitted function: draw N directions, simulate all 2N perturbed rollouts together
+(the + and - rollout of a direction share one seeded start: common random numbers), stop simulating as
+soon as every episode in the batch has ended, then update the running observation statistics and W.
+The rollouts are split over the JAX devices with `shard_map`; each device stops its own batch as soon as
+its own episodes have ended.
+
+Variants: V1 (`normalize_observations=False`) acts on raw observations; V2 on observations whitened by
+the running mean and std of every state visited in the rollouts. With `top_directions < num_directions`
+only the best b directions, ranked by max(r+, r-), enter the update (V1-t / V2-t). The update direction
+is scaled by the standard deviation of the 2b returns used and applied through an optax optimiser
+(plain SGD with the step size reproduces the paper's update exactly).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import optax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from hopper_mjx.config import ARSConfig
+from hopper_mjx.env import HopperEnv
+from hopper_mjx.policy import LinearPolicy
+from hopper_mjx.rollout import Policy, control_steps, simulate
+from hopper_mjx.symmetry import equivariant_projection, symmetric_statistics
+
+STD_FLOOR = 1e-3
+"""Smallest std used for whitening, in units of the raw observation. Rest lengths parked on a limit are
+nearly constant; dividing by their ~0 std would turn round-off into huge policy inputs."""
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass
+class Normalizer:
+    """Running mean and variance of observations (Chan et al. parallel update, numerically stable)."""
+
+    mean: jax.Array
+    var: jax.Array
+    count: jax.Array
+
+    @classmethod
+    def create(cls, size: int) -> Normalizer:
+        return cls(jnp.zeros(size), jnp.ones(size), jnp.zeros(()))
+
+    def std(self) -> jax.Array:
+        return jnp.maximum(jnp.sqrt(self.var), STD_FLOOR)
+
+    def merge(self, count: jax.Array, mean: jax.Array, m2: jax.Array) -> Normalizer:
+        """Fold in a batch given its count, mean and sum of squared deviations from its mean."""
+        total = self.count + count
+        safe = jnp.maximum(total, 1.0)
+        delta = mean - self.mean
+        new_mean = self.mean + delta * count / safe
+        old_m2 = self.var * self.count
+        new_var = (old_m2 + m2 + delta**2 * self.count * count / safe) / safe
+        keep = total == 0
+        return Normalizer(
+            mean=jnp.where(keep, self.mean, new_mean),
+            var=jnp.where(keep, self.var, new_var),
+            count=total,
+        )
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass
+class ARSState:
+    """Everything that defines a run at an iteration boundary; checkpointed as one pytree."""
+
+    weights: jax.Array
+    normalizer: Normalizer
+    opt_state: optax.OptState
+    rng: jax.Array
+    iteration: jax.Array
+    episodes: jax.Array
+    drop_height: jax.Array
+
+
+def make_optimizer(cfg: ARSConfig) -> optax.GradientTransformation:
+    if cfg.optimizer == "sgd":
+        return optax.sgd(cfg.step_size)
+    return optax.adam(cfg.step_size)
+
+
+def ascent_direction(
+    deltas: jax.Array, r_plus: jax.Array, r_minus: jax.Array, top: int
+) -> tuple[jax.Array, jax.Array]:
+    """ARS's update direction: the top-`top` directions by max(r+, r-), each weighted by r+ - r-,
+    divided by `top` times the std of the 2*top returns used (which makes the step size independent of
+    the reward's scale). Returns (direction, that std)."""
+    best = jnp.argsort(-jnp.maximum(r_plus, r_minus))[:top]
+    sigma = jnp.maximum(jnp.std(jnp.concatenate([r_plus[best], r_minus[best]])), 1e-6)
+    return jnp.tensordot(r_plus[best] - r_minus[best], deltas[best], axes=1) / (top * sigma), sigma
+
+
+class ARS:
+    """Builds the jitted ARS iteration and evaluation for one environment, config and device mesh."""
+
+    def __init__(self, env: HopperEnv, cfg: ARSConfig, mesh: Mesh, target_height: float):
+        self.env, self.cfg, self.mesh = env, cfg, mesh
+        self.target_height = target_height
+        self.optimizer = make_optimizer(cfg)
+        horizon = min(cfg.rollout_horizon_steps or env.params.horizon_steps, env.params.horizon_steps)
+        self.max_control_steps = control_steps(env, horizon, cfg.chunk_control_steps)
+        self.project = equivariant_projection(env) if cfg.symmetric_policy else None
+        self.symmetrize = symmetric_statistics(env) if cfg.symmetric_policy else None
+        self.iteration = jax.jit(self._iteration)
+
+    def replicate(self, state: ARSState) -> ARSState:
+        """Place a state on every device of the mesh, as the jitted iteration returns it; an input with
+        another placement would make `jit` compile the iteration a second time."""
+        return jax.device_put(state, NamedSharding(self.mesh, PartitionSpec()))
+
+    def init(self, seed: int) -> ARSState:
+        weights = jnp.zeros((self.env.action_size, self.env.observation_size))
+        start = self.cfg.curriculum_start_height
+        height = self.target_height if start is None else min(start, self.target_height)
+        state = ARSState(
+            weights=weights,
+            normalizer=Normalizer.create(self.env.observation_size),
+            opt_state=self.optimizer.init(weights),
+            rng=jax.random.PRNGKey(seed),
+            iteration=jnp.zeros((), jnp.int32),
+            episodes=jnp.zeros((), jnp.int32),
+            drop_height=jnp.asarray(height, jnp.float32),
+        )
+        return self.replicate(state)
+
+    def _iteration(self, state: ARSState) -> tuple[ARSState, dict[str, jax.Array]]:
+        cfg, env = self.cfg, self.env
+        rng, k_dir, k_start = jax.random.split(state.rng, 3)
+        n = cfg.num_directions
+        deltas = jax.random.normal(k_dir, (n, *state.weights.shape))
+        if self.project is not None:
+            deltas = self.project(deltas)
+        weights = jnp.concatenate(
+            [state.weights + cfg.noise_std * deltas, state.weights - cfg.noise_std * deltas]
+        )
+        starts = jax.random.split(k_start, n)
+        rngs = jnp.concatenate([starts, starts])
+        heights = jnp.full((2 * n,), state.drop_height)
+        out = simulate(
+            self.mesh,
+            env,
+            self._policy(state.normalizer),
+            weights,
+            rngs,
+            heights,
+            state.normalizer.mean,
+            self.max_control_steps,
+            cfg.chunk_control_steps,
+        )
+
+        returns = out.returns - cfg.reward_shift * out.lengths
+        ascent, sigma = ascent_direction(deltas, returns[:n], returns[n:], cfg.top_directions)
+        # optax minimises: hand it the negated ascent direction.
+        updates, opt_state = self.optimizer.update(-ascent, state.opt_state, state.weights)
+
+        count = out.obs_count
+        batch_mean = out.obs_sum / jnp.maximum(count, 1.0)
+        m2 = jnp.maximum(out.obs_sumsq - count * batch_mean**2, 0.0)
+        normalizer = state.normalizer.merge(count, state.normalizer.mean + batch_mean, m2)
+
+        mean_len_s = out.lengths.mean() * env.dt
+        height = state.drop_height
+        if cfg.curriculum_start_height is not None:
+            promote = mean_len_s >= cfg.curriculum_threshold_s
+            raised = jnp.minimum(height + cfg.curriculum_increment, self.target_height)
+            height = jnp.where(promote, raised, height)
+        new_state = ARSState(
+            weights=optax.apply_updates(state.weights, updates),
+            normalizer=normalizer,
+            opt_state=opt_state,
+            rng=rng,
+            iteration=state.iteration + 1,
+            episodes=state.episodes + 2 * n,
+            drop_height=height,
+        )
+        metrics = {
+            "mean_length_s": mean_len_s,
+            "max_length_s": out.lengths.max() * env.dt,
+            "sim_steps": out.lengths.sum(),
+            "sigma_returns": sigma,
+            "drop_height": state.drop_height,
+        }
+        return new_state, metrics
+
+    def _policy(self, normalizer: Normalizer) -> Policy:
+        mean, std = self.whitening(normalizer)
+        scale = self.cfg.action_scale
+        return lambda w, s: LinearPolicy(w, mean, std, scale)(s.obs)
+
+    def whitening(self, normalizer: Normalizer) -> tuple[jax.Array, jax.Array]:
+        """(mean, std) the policy divides by: the running statistics for V2, identity for V1."""
+        if self.cfg.normalize_observations:
+            if self.symmetrize is None:
+                return normalizer.mean, normalizer.std()
+            mean, var = self.symmetrize(normalizer.mean, normalizer.var)
+            return mean, Normalizer(mean, var, normalizer.count).std()
+        return jnp.zeros_like(normalizer.mean), jnp.ones_like(normalizer.var)
+
+    def policy(self, state: ARSState) -> LinearPolicy:
+        """The noiseless policy of a training state, as evaluated and exported."""
+        mean, std = self.whitening(state.normalizer)
+        return LinearPolicy(state.weights, mean, std, self.cfg.action_scale)

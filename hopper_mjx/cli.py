@@ -1,0 +1,152 @@
+"""`hopper-mjx` command line: train from a JSON config, redraw a learning curve, drop the hopper.
+
+Exit codes: 0 success, 2 bad input (config, arguments, output folder), 1 anything unexpected.
+The config is validated, and the output folder checked, before JAX initialises or anything is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from hopper_mjx import config as config_lib
+
+
+class UsageError(Exception):
+    """Bad input from the user: reported in one line, exit code 2."""
+
+
+def _configure_devices(num_devices: int | str) -> None:
+    """Expose the CPU cores as JAX devices before JAX initialises its backend.
+
+    JAX on the CPU runs one small computation on one core; as separate devices, the cores each take a
+    share of the rollouts. On a GPU machine this only changes the (unused) CPU backend.
+    """
+    import jax
+
+    count = (os.cpu_count() or 1) if num_devices == "all" else int(num_devices)
+    jax.config.update("jax_num_cpu_devices", count)
+
+
+class Progress:
+    """A one-line progress bar on a terminal; plain periodic lines otherwise (logs, CI)."""
+
+    def __init__(self, stream=sys.stderr):
+        self.stream = stream
+        self.tty = stream.isatty()
+        self.best = 0.0
+        self.t0 = time.perf_counter()
+
+    def __call__(self, row: dict, cfg: config_lib.TrainConfig) -> None:
+        self.best = max(self.best, row["max_length_s"])
+        it, total = row["iteration"], cfg.iterations
+        done_frac = it / total
+        elapsed = time.perf_counter() - self.t0
+        eta = elapsed / done_frac * (1 - done_frac) if done_frac > 0 else 0.0
+        bar = "#" * int(20 * done_frac)
+        evaluation = f" eval {row['eval_mean_s']:.2f}s" if "eval_mean_s" in row else ""
+        text = (
+            f"[{bar:<20}] it {it}/{total} | episodes {row['episodes']} | mean {row['mean_length_s']:.2f}s "
+            f"best {self.best:.2f}s{evaluation} | {row['steps_per_s'] / 1e3:.0f}k steps/s | ETA {eta:.0f}s"
+        )
+        if self.tty:
+            self.stream.write("\r" + text + "\033[K" + ("\n" if it == total else ""))
+            self.stream.flush()
+        elif "eval_mean_s" in row or it == total:
+            self.stream.write(text + "\n")
+            self.stream.flush()
+
+
+def _cmd_train(args: argparse.Namespace) -> None:
+    cfg = config_lib.load(args.config)
+    out = Path(args.out)
+    if (out / "config.json").exists() and not (args.resume or args.overwrite):
+        raise UsageError(
+            f"{out} already holds a run; pass --resume to continue it or --overwrite to replace it"
+        )
+    if args.resume and not (out / "config.json").exists():
+        raise UsageError(f"--resume: {out} holds no run to resume")
+    if args.resume:
+        saved = config_lib.load(out / "config.json")
+        if saved != cfg:
+            raise UsageError(f"--resume: {args.config} differs from the config saved in {out}/config.json")
+    _configure_devices(cfg.num_devices)
+    from hopper_mjx.env import HopperEnv
+
+    try:
+        HopperEnv(cfg.env)
+    except ValueError as err:
+        raise config_lib.ConfigError(f"env.{err}") from None
+    if args.overwrite and out.exists():
+        import shutil
+
+        shutil.rmtree(out)
+    from hopper_mjx.train import train
+
+    rows = train(cfg, out, resume=args.resume, progress=Progress())
+    last = rows[-1]
+    print(
+        f"done: {last['episodes']} episodes, {last['wall_s']:.0f} s; final eval "
+        f"{last.get('eval_mean_s', float('nan')):.2f} s mean, {last.get('eval_success', 0):.0%} of "
+        f"{cfg.eval_episodes} episodes reach the horizon; outputs in {out}"
+    )
+
+
+def _cmd_plot(args: argparse.Namespace) -> None:
+    from hopper_mjx.env import load_model
+    from hopper_mjx.plots import plot_learning_curve
+    from hopper_mjx.train import read_metrics
+
+    runs, labels = [], []
+    horizon_s = None
+    for run in args.runs:
+        rows = read_metrics(Path(run) / "metrics.jsonl")
+        if not rows:
+            raise UsageError(f"{run}: no metrics.jsonl with rows")
+        cfg = config_lib.load(Path(run) / "config.json")
+        horizon_s = cfg.env.horizon_steps * load_model().opt.timestep
+        runs.append(rows)
+        labels.append(Path(run).name)
+    out = Path(args.out or Path(args.runs[0]) / "learning_curve.png")
+    plot_learning_curve(runs, out, horizon_s, labels=labels)
+    print(f"wrote {out}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="hopper-mjx", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("train", help="train a linear policy with ARS")
+    p.add_argument("--config", required=True, help="JSON config file (see experiments/configs)")
+    p.add_argument("--out", required=True, help="run folder for metrics, checkpoints and policies")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--resume", action="store_true", help="continue the run in --out")
+    mode.add_argument("--overwrite", action="store_true", help="delete the run in --out and start over")
+    p.set_defaults(func=_cmd_train)
+    p = sub.add_parser("plot", help="redraw the learning curve of one or more runs")
+    p.add_argument("runs", nargs="+", help="run folders")
+    p.add_argument("--out", help="PNG path (default: RUN/learning_curve.png)")
+    p.set_defaults(func=_cmd_plot)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.func(args)
+    except config_lib.ConfigError as err:
+        print(f"hopper-mjx: config error: {err}", file=sys.stderr)
+        return 2
+    except UsageError as err:
+        print(f"hopper-mjx: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hopper-mjx: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

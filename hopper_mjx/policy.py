@@ -1,0 +1,88 @@
+"""A trained linear policy as a small, dependency-free file (numpy .npz) that anyone can load.
+
+The file holds W, the whitening mean and std, the action scale and the run's config as JSON: enough to
+act without orbax, without the training code, and to know what task the policy was trained on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hopper_mjx.env import ACTION_SIZE, OBS_SIZE
+
+FORMAT_VERSION = 1
+
+
+class PolicyFileError(ValueError):
+    """A policy file that cannot be used; the message names the file and the problem."""
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class LinearPolicy:
+    """action = action_scale * W (obs - mean) / std  (mean 0 and std 1 for an unwhitened V1 policy)."""
+
+    weights: jax.Array
+    mean: jax.Array
+    std: jax.Array
+    action_scale: float = dataclasses.field(metadata={"static": True})
+
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return self.action_scale * (self.weights @ ((obs - self.mean) / self.std))
+
+    @classmethod
+    def zero(cls, action_scale: float = 3e-4) -> LinearPolicy:
+        """The do-nothing policy: the reference every learned policy must beat."""
+        return cls(jnp.zeros((ACTION_SIZE, OBS_SIZE)), jnp.zeros(OBS_SIZE), jnp.ones(OBS_SIZE), action_scale)
+
+
+def save_policy(path: str | Path, policy: LinearPolicy, config: dict[str, Any], info: dict[str, Any]) -> None:
+    """Write atomically (temp file, then rename), so a crash never leaves a half-written policy."""
+    path = Path(path)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(
+        tmp,
+        format_version=np.int64(FORMAT_VERSION),
+        weights=np.asarray(policy.weights, np.float32),
+        mean=np.asarray(policy.mean, np.float32),
+        std=np.asarray(policy.std, np.float32),
+        action_scale=np.float64(policy.action_scale),
+        config=np.array(json.dumps(config)),
+        info=np.array(json.dumps(info)),
+    )
+    tmp.replace(path)
+
+
+def load_policy(path: str | Path) -> tuple[LinearPolicy, dict[str, Any]]:
+    """Read a policy file; returns the policy and the config it was trained with."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            fields = {k: f[k] for k in f.files}
+    except FileNotFoundError:
+        raise PolicyFileError(f"{path}: no such policy file") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
+        raise PolicyFileError(f"{path}: not a readable policy file ({err})") from None
+    missing = {"weights", "mean", "std", "action_scale", "config"} - set(fields)
+    if missing:
+        raise PolicyFileError(f"{path}: missing fields {sorted(missing)}")
+    weights, mean, std = fields["weights"], fields["mean"], fields["std"]
+    if weights.shape != (ACTION_SIZE, OBS_SIZE) or mean.shape != (OBS_SIZE,) or std.shape != (OBS_SIZE,):
+        raise PolicyFileError(
+            f"{path}: shapes W{weights.shape}, mean{mean.shape}, std{std.shape} do not match this "
+            f"environment's W({ACTION_SIZE}, {OBS_SIZE}), mean({OBS_SIZE},), std({OBS_SIZE},)"
+        )
+    if not (np.all(np.isfinite(weights)) and np.all(np.isfinite(mean)) and np.all(std > 0)):
+        raise PolicyFileError(f"{path}: non-finite weights or mean, or a std that is not positive")
+    policy = LinearPolicy(
+        jnp.asarray(weights), jnp.asarray(mean), jnp.asarray(std), float(fields["action_scale"])
+    )
+    return policy, json.loads(str(fields["config"]))

@@ -1,0 +1,167 @@
+"""Batched episodes that stop when every episode has ended, split over JAX devices.
+
+Shared by ARS training (2N perturbed policies per iteration) and evaluation (one policy, many seeded
+starts): both are "a batch of (policy parameters, start seed, drop height) rows, simulated together".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+
+from hopper_mjx.env import HopperEnv, State
+from hopper_mjx.policy import LinearPolicy
+
+Policy = Callable[[jax.Array, State], jax.Array]
+"""(per-row parameters, env state) -> action."""
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass
+class RolloutStats:
+    """Per-rollout returns and lengths, and the statistics of the states they visited."""
+
+    returns: jax.Array
+    lengths: jax.Array
+    obs_count: jax.Array
+    obs_sum: jax.Array
+    obs_sumsq: jax.Array
+
+
+def rollout(
+    env: HopperEnv,
+    policy: Policy,
+    params,
+    rngs: jax.Array,
+    heights: jax.Array,
+    valid: jax.Array,
+    stats_centre: jax.Array,
+    max_control_steps: int,
+    chunk: int,
+) -> RolloutStats:
+    """Simulate a batch of episodes (one per row of `params`/`rngs`/`heights`) until all have ended.
+
+    Steps in chunks of `chunk` control steps inside a `lax.while_loop`, so a batch whose episodes all
+    fall at 0.5 s costs 0.5 s of simulation. Rows with `valid` False (padding) start as done: they cost
+    nothing and add no statistics. Observation sums are taken around `stats_centre` (the current running
+    mean) to keep float32 sums of squares accurate; non-finite states are excluded.
+    """
+    step = jax.vmap(lambda p, s: env.step(s, policy(p, s)))
+
+    def chunk_body(carry, _):
+        state, count, total, total_sq = carry
+        state = step(params, state)
+        centred = state.obs - stats_centre
+        use = (~state.done)[:, None] & jnp.all(jnp.isfinite(centred), axis=1, keepdims=True)
+        centred = jnp.where(use, centred, 0.0)
+        return (state, count + use[:, 0].sum(), total + centred.sum(0), total_sq + (centred**2).sum(0)), None
+
+    def cond(loop):
+        t, (state, *_) = loop
+        return (t < max_control_steps) & jnp.any(~state.done)
+
+    def body(loop):
+        t, carry = loop
+        carry, _ = jax.lax.scan(chunk_body, carry, None, length=chunk)
+        return t + chunk, carry
+
+    state0 = jax.vmap(env.reset)(rngs, heights)
+    state0 = dataclasses.replace(state0, done=~valid)
+    zeros = jnp.zeros(env.observation_size)
+    carry0 = (state0, jnp.zeros(()), zeros, zeros)
+    _, (state, count, total, total_sq) = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry0))
+    return RolloutStats(
+        returns=state.steps.astype(jnp.float32),
+        lengths=state.steps,
+        obs_count=count,
+        obs_sum=total,
+        obs_sumsq=total_sq,
+    )
+
+
+def pad_to(n: int, multiple: int) -> int:
+    return -(-n // multiple) * multiple
+
+
+def control_steps(env: HopperEnv, horizon_steps: int, chunk: int) -> int:
+    """Control steps that cover `horizon_steps` simulation steps, rounded up to whole chunks."""
+    return pad_to(-(-horizon_steps // env.action_repeat), chunk)
+
+
+def simulate(
+    mesh: Mesh,
+    env: HopperEnv,
+    policy: Policy,
+    params,
+    rngs: jax.Array,
+    heights: jax.Array,
+    stats_centre: jax.Array,
+    max_control_steps: int,
+    chunk: int,
+) -> RolloutStats:
+    """`rollout` with the batch padded to a multiple of the device count and split over the mesh.
+
+    Each device runs its own while-loop, so it stops as soon as its own episodes have ended; the
+    observation statistics are summed over devices. Padding rows are excluded from everything.
+    """
+    n = rngs.shape[0]
+    padded = pad_to(n, mesh.devices.size)
+
+    def pad(x):
+        return jnp.concatenate([x, jnp.repeat(x[-1:], padded - n, axis=0)])
+
+    def local(p, r, h, v, centre):
+        out = rollout(env, policy, p, r, h, v, centre, max_control_steps, chunk)
+        summed = jax.lax.psum((out.obs_count, out.obs_sum, out.obs_sumsq), mesh.axis_names[0])
+        return dataclasses.replace(out, obs_count=summed[0], obs_sum=summed[1], obs_sumsq=summed[2])
+
+    batch, replicated = PartitionSpec(mesh.axis_names[0]), PartitionSpec()
+    sharded = jax.shard_map(
+        local,
+        mesh=mesh,
+        in_specs=(batch, batch, batch, batch, replicated),
+        out_specs=RolloutStats(batch, batch, replicated, replicated, replicated),
+        check_vma=False,  # MJX internals build scan carries that vma typing cannot follow
+    )
+    valid = jnp.arange(padded) < n
+    out = sharded(jax.tree_util.tree_map(pad, params), pad(rngs), pad(heights), valid, stats_centre)
+    return dataclasses.replace(out, returns=out.returns[:n], lengths=out.lengths[:n])
+
+
+def make_evaluator(env: HopperEnv, mesh: Mesh, chunk: int = 100) -> Callable[..., jax.Array]:
+    """A jitted `(policy, rng, heights) -> episode lengths in simulation steps` for one LinearPolicy:
+    one episode per entry of `heights`, each from its own seeded start drawn from `rng`."""
+    max_steps = control_steps(env, env.params.horizon_steps, chunk)
+
+    def evaluate(policy: LinearPolicy, rng: jax.Array, heights: jax.Array) -> jax.Array:
+        m = heights.shape[0]
+        rows = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (m, *x.shape)), policy)
+        out = simulate(
+            mesh,
+            env,
+            lambda p, s: p(s.obs),
+            rows,
+            jax.random.split(rng, m),
+            heights,
+            jnp.zeros(env.observation_size),
+            max_steps,
+            chunk,
+        )
+        return out.lengths
+
+    return jax.jit(evaluate)
+
+
+def device_mesh(num_devices: int | None = None) -> Mesh:
+    """A 1-D mesh over the first `num_devices` local devices (None: all of them)."""
+    devices = jax.devices()
+    if num_devices is not None:
+        if num_devices > len(devices):
+            raise ValueError(f"num_devices={num_devices} but only {len(devices)} JAX devices exist")
+        devices = devices[:num_devices]
+    return Mesh(np.array(devices), ("batch",))

@@ -1,0 +1,154 @@
+"""A training run on disk: iterate ARS, evaluate, log, checkpoint, export; resume where it stopped.
+
+Run folder layout:
+  config.json          the resolved config (every default filled in)
+  metrics.jsonl        one JSON object per iteration (see `Row`), flushed as it is written
+  checkpoints/<it>/    orbax checkpoints: ARS state (W, normaliser, optimiser, RNG, counters) + best policy
+  policy_final.npz     the last policy, `policy_best.npz` the best evaluated one (hopper_mjx.policy)
+  learning_curve.png   mean episode length against episodes
+
+Resuming restores the newest checkpoint, drops metric rows written after it, and continues: because
+all randomness flows from the checkpointed RNG state and the seed, the resumed run reproduces the
+uninterrupted one's metrics exactly (apart from wall-clock columns).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import orbax.checkpoint as ocp
+
+from hopper_mjx.ars import ARS, ARSState
+from hopper_mjx.config import ARSConfig, TrainConfig, to_dict
+from hopper_mjx.env import EnvParams, HopperEnv
+from hopper_mjx.plots import plot_learning_curve
+from hopper_mjx.policy import LinearPolicy, save_policy
+from hopper_mjx.rollout import device_mesh, make_evaluator
+
+Row = dict[str, Any]
+WALL_CLOCK_KEYS = ("wall_s", "iteration_s", "steps_per_s")
+"""Metric columns that measure this machine, not the run: they differ between identical runs."""
+
+
+def read_metrics(path: Path) -> list[Row]:
+    """Rows of a metrics file; a torn last line (a crash mid-write) is ignored."""
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return rows
+
+
+def _write_rows(path: Path, rows: list[Row]) -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    tmp.replace(path)
+
+
+def _checkpoint_tree(state: ARSState, best: LinearPolicy, best_score: jax.Array) -> dict[str, Any]:
+    return {"state": state, "best": best, "best_score": best_score}
+
+
+def build(cfg: TrainConfig) -> tuple[HopperEnv, ARS, Callable[..., jax.Array]]:
+    """Environment, ARS and evaluator for a config, built once per process: runs that differ only in
+    seed or bookkeeping (a resume, a sweep's seeds, tests) then share the compiled iteration instead of
+    paying XLA's compile time again."""
+    return _build(cfg.env, cfg.ars, cfg.num_devices)
+
+
+@functools.cache
+def _build(
+    env_params: EnvParams, ars_cfg: ARSConfig, num_devices: int | str
+) -> tuple[HopperEnv, ARS, Callable[..., jax.Array]]:
+    env = HopperEnv(env_params)
+    mesh = device_mesh(None if num_devices == "all" else int(num_devices))
+    ars = ARS(env, ars_cfg, mesh, env_params.drop_height)
+    return env, ars, make_evaluator(env, mesh, ars_cfg.chunk_control_steps)
+
+
+def train(
+    cfg: TrainConfig,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress: Callable[[Row, TrainConfig], None] | None = None,
+) -> list[Row]:
+    """Train (or continue) the run in `out_dir`; returns all metric rows of the run."""
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(json.dumps(to_dict(cfg), indent=2) + "\n")
+    env, ars, evaluate = build(cfg)
+    eval_heights = jnp.full((cfg.eval_episodes,), cfg.env.drop_height)
+    eval_key = jax.random.PRNGKey(cfg.seed + 1)
+
+    manager = ocp.CheckpointManager(
+        out / "checkpoints",
+        options=ocp.CheckpointManagerOptions(max_to_keep=3, enable_async_checkpointing=False),
+    )
+    state = ars.init(cfg.seed)
+    best, best_score = ars.policy(state), jnp.asarray(-1.0)
+    metrics_path = out / "metrics.jsonl"
+    rows: list[Row] = []
+    if resume and manager.latest_step() is not None:
+        step = manager.latest_step()
+        template = _checkpoint_tree(state, best, best_score)
+        abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, template)
+        restored = manager.restore(step, args=ocp.args.StandardRestore(abstract))
+        state, best, best_score = restored["state"], restored["best"], restored["best_score"]
+        rows = [r for r in read_metrics(metrics_path) if r["iteration"] <= step]
+    _write_rows(metrics_path, rows)
+
+    start_wall = time.perf_counter() - (rows[-1]["wall_s"] if rows else 0.0)
+    with metrics_path.open("a") as log:
+        for it in range(int(state.iteration), cfg.iterations):
+            t0 = time.perf_counter()
+            state, m = ars.iteration(state)
+            m = jax.device_get(m)
+            elapsed = time.perf_counter() - t0
+            row: Row = {
+                "iteration": it + 1,
+                "episodes": int(state.episodes),
+                "sim_steps": int(m["sim_steps"]),
+                "mean_length_s": float(m["mean_length_s"]),
+                "max_length_s": float(m["max_length_s"]),
+                "drop_height": float(m["drop_height"]),
+                "sigma_returns": float(m["sigma_returns"]),
+            }
+            last = it + 1 == cfg.iterations
+            if (it + 1) % cfg.eval_every == 0 or last:
+                policy = ars.policy(state)
+                lengths = np.asarray(evaluate(policy, jax.random.fold_in(eval_key, it + 1), eval_heights))
+                row["eval_mean_s"] = float(lengths.mean() * env.dt)
+                row["eval_success"] = float((lengths >= cfg.env.horizon_steps).mean())
+                if row["eval_mean_s"] > float(best_score):
+                    best, best_score = policy, jnp.asarray(row["eval_mean_s"])
+            row["iteration_s"] = elapsed
+            row["steps_per_s"] = row["sim_steps"] / elapsed
+            row["wall_s"] = time.perf_counter() - start_wall
+            log.write(json.dumps(row) + "\n")
+            log.flush()
+            rows.append(row)
+            if (it + 1) % cfg.checkpoint_every == 0 or last:
+                manager.save(it + 1, args=ocp.args.StandardSave(_checkpoint_tree(state, best, best_score)))
+            if progress is not None:
+                progress(row, cfg)
+    manager.wait_until_finished()
+    manager.close()
+
+    config = to_dict(cfg)
+    final_info = {"iteration": int(state.iteration), "episodes": int(state.episodes)}
+    save_policy(out / "policy_final.npz", ars.policy(state), config, final_info)
+    save_policy(out / "policy_best.npz", best, config, {"eval_mean_s": float(best_score)})
+    plot_learning_curve([rows], out / "learning_curve.png", cfg.env.horizon_steps * env.dt, labels=[out.name])
+    return rows

@@ -1,0 +1,62 @@
+"""ARS itself: the update rule finds a known optimum, and the running normaliser is exact."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from hopper_mjx.ars import Normalizer, ascent_direction
+
+
+def test_ars_update_reaches_known_optimum_of_quadratic():
+    """On r(W) = -|W - W*|^2 (optimum W*), the ARS step with top-b selection and reward-std scaling,
+    applied through optax SGD as in training, brings W from 0 to within 5% of W*."""
+    rng = np.random.default_rng(0)
+    w_star = jnp.asarray(rng.normal(size=(3, 5)), jnp.float32)
+    weights = jnp.zeros_like(w_star)
+    opt = optax.sgd(0.05)
+    opt_state = opt.init(weights)
+    n, top, nu = 16, 8, 0.05
+
+    @jax.jit
+    def step(weights, opt_state, key):
+        deltas = jax.random.normal(key, (n, *weights.shape))
+        reward = jax.vmap(lambda w: -jnp.sum((w - w_star) ** 2))
+        ascent, _ = ascent_direction(
+            deltas, reward(weights + nu * deltas), reward(weights - nu * deltas), top
+        )
+        updates, opt_state = opt.update(-ascent, opt_state, weights)
+        return optax.apply_updates(weights, updates), opt_state
+
+    start_error = float(jnp.linalg.norm(weights - w_star))
+    for key in jax.random.split(jax.random.PRNGKey(0), 400):
+        weights, opt_state = step(weights, opt_state, key)
+    error = float(jnp.linalg.norm(weights - w_star))
+    assert error < 0.05 * start_error, (start_error, error)
+
+
+def test_top_b_uses_only_the_best_directions():
+    """Directions outside the top b by max(r+, r-) contribute nothing to the step."""
+    deltas = jnp.eye(4)
+    r_plus = jnp.array([10.0, 0.0, 3.0, 0.0])
+    r_minus = jnp.array([0.0, 0.0, 0.0, 9.0])
+    ascent, sigma = ascent_direction(deltas, r_plus, r_minus, top=2)
+    assert float(sigma) > 0
+    np.testing.assert_allclose(np.asarray(ascent)[[1, 2]], 0.0)
+    assert float(ascent[0]) > 0 and float(ascent[3]) < 0
+
+
+def test_normalizer_merge_matches_numpy_over_batches():
+    """Merging batch statistics equals the mean and variance of all samples at once."""
+    rng = np.random.default_rng(1)
+    batches = [rng.normal(loc=3.0, scale=2.0, size=(m, 4)) for m in (5, 50, 1)]
+    norm = Normalizer.create(4)
+    for b in batches:
+        mean = b.mean(0)
+        norm = norm.merge(
+            jnp.asarray(len(b), jnp.float32), jnp.asarray(mean), jnp.asarray(((b - mean) ** 2).sum(0))
+        )
+    every = np.concatenate(batches)
+    np.testing.assert_allclose(norm.mean, every.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(norm.var, every.var(0), rtol=1e-4)
+    assert float(norm.count) == len(every)

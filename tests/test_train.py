@@ -1,0 +1,111 @@
+"""Training runs on disk: outputs, resume equivalence, and the command line's handling of bad input."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hopper_mjx import cli
+from hopper_mjx.config import ARSConfig, TrainConfig, to_dict
+from hopper_mjx.env import EnvParams
+from hopper_mjx.policy import load_policy
+from hopper_mjx.train import WALL_CLOCK_KEYS, read_metrics, train
+
+TINY = TrainConfig(
+    seed=3,
+    iterations=4,
+    eval_every=2,
+    eval_episodes=2,
+    checkpoint_every=2,
+    num_devices=1,
+    env=EnvParams(drop_height=0.05, horizon_steps=400),
+    ars=ARSConfig(num_directions=2, top_directions=1, chunk_control_steps=50),
+)
+
+
+def _learning_columns(rows):
+    return [{k: v for k, v in r.items() if k not in WALL_CLOCK_KEYS} for r in rows]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("full")
+    return out, train(TINY, out)
+
+
+def test_run_writes_its_outputs(uninterrupted):
+    """A run leaves its config, one metrics row per iteration, both policies and the figure."""
+    out, rows = uninterrupted
+    assert [r["iteration"] for r in read_metrics(out / "metrics.jsonl")] == [1, 2, 3, 4]
+    assert json.loads((out / "config.json").read_text()) == to_dict(TINY)
+    policy, config = load_policy(out / "policy_final.npz")
+    assert config == to_dict(TINY)
+    assert policy.weights.shape == (8, 44) and np.any(np.asarray(policy.weights) != 0)
+    assert (out / "policy_best.npz").exists() and (out / "learning_curve.png").stat().st_size > 1000
+    assert all(0 < r["mean_length_s"] <= 0.4 + 1e-6 for r in rows), rows
+
+
+def test_resume_reproduces_uninterrupted_run(uninterrupted, tmp_path):
+    """Kill after iteration 3 (checkpoint at 2), resume: the metrics equal the uninterrupted run's."""
+    _, full_rows = uninterrupted
+
+    def crash(row, cfg):
+        if row["iteration"] == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(TINY, tmp_path, progress=crash)
+    assert len(read_metrics(tmp_path / "metrics.jsonl")) == 3
+    resumed = train(TINY, tmp_path, resume=True)
+    assert [r["iteration"] for r in read_metrics(tmp_path / "metrics.jsonl")] == [1, 2, 3, 4]
+    assert _learning_columns(resumed) == _learning_columns(full_rows)
+
+
+def _write(path: Path, raw) -> str:
+    path.write_text(json.dumps(raw))
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    ("raw", "key"),
+    [
+        ({"iterationz": 3}, "iterationz: unknown key"),
+        ({"env": {"drop_height": -1.0}}, "env.drop_height"),
+        ({"ars": {"num_directions": "many"}}, "ars.num_directions: expected int"),
+        ({"ars": {"top_directions": 64, "num_directions": 8}}, "ars.top_directions"),
+        ({"env": {"control_frequency_hz": 300.0}}, "env.control_frequency_hz"),
+        ({"env": {"horizon_steps": 1.5}}, "env.horizon_steps: expected int"),
+        ({"ars": {"normalize_observations": 1}}, "ars.normalize_observations: expected bool"),
+        ({"num_devices": "some"}, "num_devices"),
+        ({"env": []}, "env: expected a JSON object"),
+    ],
+)
+def test_bad_config_exits_2_naming_the_key_and_writes_nothing(tmp_path, capsys, raw, key):
+    """Every invalid config stops with exit code 2, a one-line message naming the key, no output."""
+    out = tmp_path / "run"
+    code = cli.main(["train", "--config", _write(tmp_path / "c.json", raw), "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert key in err and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def test_unreadable_config_exits_2(tmp_path, capsys):
+    """A file that is not JSON, or not there, is a config error too."""
+    bad = tmp_path / "c.json"
+    bad.write_text("{not json")
+    assert cli.main(["train", "--config", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert cli.main(["train", "--config", str(tmp_path / "none.json"), "--out", str(tmp_path / "o")]) == 2
+    assert "config error" in capsys.readouterr().err
+
+
+def test_existing_run_is_not_overwritten_without_a_flag(uninterrupted, tmp_path, capsys):
+    """`train --out` onto a finished run refuses; the run's files are untouched."""
+    out, _ = uninterrupted
+    before = (out / "metrics.jsonl").read_text()
+    cfg = _write(tmp_path / "c.json", to_dict(dataclasses.replace(TINY)))
+    assert cli.main(["train", "--config", cfg, "--out", str(out)]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert (out / "metrics.jsonl").read_text() == before
