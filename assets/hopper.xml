@@ -45,7 +45,19 @@
          never pushes) and its tension is capped at 300 N (NTRT maxTension 30000).
          ctrlrange is the motor speed, 0.3 m/s (NTRT targetVelocity 30 cm/s): the rest length moves at
          most 0.3 mm per step. actrange bounds the rest length: lower 0.001 m (NTRT minRestLength 0.1 cm);
-         upper: see below. Why this form: it is plain integrator dynamics, affine bias and
+         upper 0.1225 m, the node-to-node length at the start pose (a cable that long is just slack
+         there), so from the start every motor can let its cable out by 40 mm as well as pull it in.
+         The authors' code capped it at the starting rest length 0.0824745 m: motors could only shorten.
+         Measured with the LQR baseline (benchmarks/lqr_rest_length.py: 3 start-rate axes per start,
+         "full" = 20 s standing, start rest lengths 0.0824745 m in every case): over stance starts at
+         0.05 to 1.5 rad/s, 15/15 full with 0.1225 against 12/15 with 0.0824745 (and 12/15 with 0.1025);
+         at 1.5 rad/s 3/3 against 0/3. Over 21 drops from 0.1 to 1 m at 0 to 0.2 rad/s, 11/21 against
+         12/21: from 1 m at 0.05 rad/s 2/3 against 0/3, but from 0.3 m at 0.05 rad/s 0/3 against 3/3,
+         where this LQR lets the top cables out to 0.102 m in the rebound and the frame tips (the authors'
+         cap stops it there). A wider range only adds options, so it cannot lower the best achievable
+         score, and it keeps a policy's actions from sitting on a limit at the start;
+         EnvParams.rest_length_max restores the authors' range.
+         Why this form: it is plain integrator dynamics, affine bias and
          clamped force/activation, all of which MJX implements exactly as MuJoCo C does. A tendon
          spring with a deadband would also be one-sided, but its rest length cannot be actuated.
          Difference from NTRT: NTRT clips the damping term to +-k*stretch while stretched and gives 0

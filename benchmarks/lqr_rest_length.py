@@ -4,10 +4,12 @@ Prints seconds standing (native MuJoCo, 1 kHz control, 20 s horizon, the env's t
 stance starts and drops with a start rotation rate, under the LQR of `hopper_mjx.lqr` designed for each
 (rest_length_max, operating rest length) pair, plus the motors held still as the no-control reference.
 Every episode starts at the keyframe's rest lengths (0.0824745 m, 120 N pretension), whatever the limit.
+A stance start is the standing equilibrium at those rest lengths (foot on the floor, frame sagged, at
+rest); a drop is the env's (both links upright, the foot's lowest point at the given height).
 
 The rotation axis is horizontal. The square frame makes any axis equivalent to one between 0 and 45 deg
 from a frame side, so 0, 22.5 and 45 deg span all of them; a start without rotation has no axis and is
-run once. Run: .venv/bin/python benchmarks/lqr_rest_length.py (about 2 minutes on one core).
+run once. Run: .venv/bin/python benchmarks/lqr_rest_length.py (about 90 s of one core).
 """
 
 from __future__ import annotations
@@ -32,7 +34,6 @@ COLUMNS = (
     (AUTHORS_MAX, 0.075),
     (0.1025, AUTHORS_MAX),
     (0.1225, AUTHORS_MAX),
-    (0.1225, 0.075),
 )
 
 
@@ -76,20 +77,21 @@ def main() -> None:
             table[name, rest_max, op] = np.array(steps) * model.opt.timestep
 
     headers = [f"max {m:.4f} " + ("held" if op is None else f"LQR@{op:.4f}") for m, op in COLUMNS]
-    width = max(len(h) for h in headers)
-    print("seconds standing (20 s horizon) per start-rate axis 0 / 22.5 / 45 deg; one value: no rotation")
-    print(f"{'start':<22}| " + " | ".join(f"{h:<{width}}" for h in headers))
+    lines = [("start", headers)]
     for name, _, _ in rows:
-        cells = [" ".join(f"{s:4.1f}" for s in table[name, m, op]) for m, op in COLUMNS]
-        print(f"{name:<22}| " + " | ".join(f"{c:<{width}}" for c in cells))
+        lines.append((name, [" ".join(f"{s:4.1f}" for s in table[name, m, op]) for m, op in COLUMNS]))
     groups = {"stance starts": [n for n, h, _ in rows if h is None]}
     groups["drops"] = [n for n, h, _ in rows if h is not None]
     for label, names in groups.items():
         cells = []
         for m, op in COLUMNS:
             times = np.concatenate([table[n, m, op] for n in names])
-            cells.append(f"{np.sum(times >= 20.0)}/{times.size} at 20 s, mean {times.mean():.1f}")
-        print(f"{label:<22}| " + " | ".join(f"{c:<{width}}" for c in cells))
+            cells.append(f"{np.sum(times >= 20.0)}/{times.size} full, mean {times.mean():.1f}")
+        lines.append((label, cells))
+    width = max(len(c) for _, cells in lines for c in cells)
+    print("seconds standing (20 s horizon) per start-rate axis 0 / 22.5 / 45 deg; one value: no rotation")
+    for name, cells in lines:
+        print(f"{name:<22}| " + " | ".join(f"{c:<{width}}" for c in cells).rstrip())
     print(f"({time.perf_counter() - t0:.0f} s)")
 
 

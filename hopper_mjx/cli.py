@@ -7,6 +7,7 @@ The config is validated, and the output folder checked, before JAX initialises o
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -28,7 +29,9 @@ def _configure_devices(num_devices: int | str) -> None:
     import jax
 
     count = (os.cpu_count() or 1) if num_devices == "all" else int(num_devices)
-    jax.config.update("jax_num_cpu_devices", count)
+    # If JAX already started in this process (a notebook, a test), it keeps its devices.
+    with contextlib.suppress(RuntimeError):
+        jax.config.update("jax_num_cpu_devices", count)
 
 
 class Progress:
@@ -74,7 +77,14 @@ def _cmd_train(args: argparse.Namespace) -> None:
         if saved != cfg:
             raise UsageError(f"--resume: {args.config} differs from the config saved in {out}/config.json")
     _configure_devices(cfg.num_devices)
+    import jax
+
     from hopper_mjx.env import HopperEnv
+
+    if cfg.num_devices != "all" and int(cfg.num_devices) > len(jax.devices()):
+        raise config_lib.ConfigError(
+            f"num_devices: {cfg.num_devices} requested, {len(jax.devices())} JAX devices exist"
+        )
 
     try:
         HopperEnv(cfg.env)

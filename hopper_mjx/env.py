@@ -126,10 +126,11 @@ class HopperEnv:
         m = self.mj_model
         self.dt = float(m.opt.timestep)
         period = 1.0 / (params.control_frequency_hz * self.dt)
-        if abs(period - round(period)) > 0.01 or round(period) < 1:
+        if round(period) < 1 or not math.isclose(period, round(period), rel_tol=1e-6):
             raise ValueError(
                 f"control_frequency_hz: {params.control_frequency_hz} Hz is a control period "
-                f"of {period:.3f} simulation steps of {self.dt * 1e3:g} ms; it must be a whole number"
+                f"of {period:.4f} simulation steps of {self.dt * 1e3:g} ms; it must be a whole number "
+                f"(e.g. {1.0 / (max(round(period), 1) * self.dt):.6g} Hz)"
             )
         self.action_repeat = round(period)
         self.model = mjx.put_model(m)
@@ -230,6 +231,7 @@ class HopperEnv:
 
     def step(self, state: State, action: jax.Array) -> State:
         """Advance one control step (`action_repeat` simulation steps). A done state stays as it is."""
+        action = jnp.asarray(action)
         if action.shape != (ACTION_SIZE,):
             raise ValueError(f"action must have shape ({ACTION_SIZE},), got {action.shape}")
         lo, hi = self._rest_range[:, 0], self._rest_range[:, 1]

@@ -23,9 +23,10 @@ frame's offset from the leg, which the cables do see.
 Zero gain on yaw is not yet invariance to it: a gain built at heading 0 would read a tilt of a hopper
 turned by 90 deg as a tilt of another axis and pull the wrong cables. So the controller evaluates the
 state in the frame's heading and strips the leg's spin about its own axis (`_coordinates`), which makes
-it exactly invariant to both symmetries, not just to first order. That matters: friction at the foot
-spins the light leg (axial inertia 2.5e-5 kg m^2), in one measured stance start at 0.15 rad/s for good,
-which would have turned the leg's tilt by 170 deg in 20 s.
+it exactly invariant to both symmetries, not just to first order. That matters: contact friction at the
+foot spins the light leg (axial inertia 2.5e-5 kg m^2). After one measured stance start at 1 rad/s it
+kept spinning at 0.15 rad/s, which in 20 s turns the leg's body axes, and with them the tilt as a plain
+tangent-space gain reads it, by 170 deg.
 """
 
 from __future__ import annotations
@@ -99,15 +100,15 @@ def _coordinates(qpos: Sequence[Any], qvel: Sequence[Any], free: FreeJoints, ops
     def level(vx: Any, vy: Any) -> list[Any]:
         return [ch * vx + sh * vy, ch * vy - sh * vx]
 
-    dq: list[Any] = [0.0] * (2 * len(qvel))
     nv = len(qvel)
+    out: list[Any] = [0.0] * (2 * nv)
     for qadr, vadr, (rx, ry) in ((fq, fv, (frx, fry)), (lq, lv, (lrx, lry))):
-        dq[vadr : vadr + 6] = [*level(qpos[qadr], qpos[qadr + 1]), qpos[qadr + 2], *level(rx, ry), 0.0]
-        dq[nv + vadr : nv + vadr + 3] = [*level(qvel[vadr], qvel[vadr + 1]), qvel[vadr + 2]]
-    dq[nv + fv + 3 : nv + fv + 6] = qvel[fv + 3 : fv + 6]
+        out[vadr : vadr + 6] = [*level(qpos[qadr], qpos[qadr + 1]), qpos[qadr + 2], *level(rx, ry), 0.0]
+        out[nv + vadr : nv + vadr + 3] = [*level(qvel[vadr], qvel[vadr + 1]), qvel[vadr + 2]]
+    out[nv + fv + 3 : nv + fv + 6] = qvel[fv + 3 : fv + 6]
     wx, wy, wz = qvel[lv + 3 : lv + 6]
-    dq[nv + lv + 3 : nv + lv + 6] = [cl * wx - sl * wy, sl * wx + cl * wy, wz]
-    return dq
+    out[nv + lv + 3 : nv + lv + 6] = [cl * wx - sl * wy, sl * wx + cl * wy, wz]
+    return out
 
 
 @dataclasses.dataclass(frozen=True)

@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from hopper_mjx.env import EnvParams, HopperEnv, load_model
+from hopper_mjx.env import HopperEnv, load_model
 from hopper_mjx.lqr import LQRController, design_lqr, free_joints, rollout_native, standing_equilibrium
 
 
@@ -93,8 +93,10 @@ def test_command_ignores_position_heading_and_leg_spin(
     np.testing.assert_allclose(controller.native_velocity(moved, moved_vel, act), reference, atol=1e-9)
 
 
-def test_jitted_action_matches_native(model: mujoco.MjModel, controller: LQRController) -> None:
-    env = HopperEnv(EnvParams())
+def test_jitted_action_matches_native(
+    model: mujoco.MjModel, controller: LQRController, env: HopperEnv
+) -> None:
+    """`env` is the default environment (conftest), the one `model` is loaded for."""
     period = env.action_repeat * env.dt
     qpos, qvel = _perturbed_stance(model, seed=11, rate=0.005)
     qpos = _tilted(model, qpos, np.array([4e-4, -3e-4, 0.5]))  # the 0.5 rad about z tests the heading
