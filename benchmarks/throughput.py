@@ -68,8 +68,14 @@ def apply_options(model: mujoco.MjModel, options: list[str]) -> mujoco.MjModel:
 
 
 def make_env(options: list[str]) -> HopperEnv:
-    """The default task on the (optionally changed) model: env.model and env.mj_model stay in step."""
-    env = HopperEnv(EnvParams())
+    """The default task on the (optionally changed) model, with tilt limits no rollout here reaches.
+
+    With the default limits most seeded drops end in the rebound, and a finished episode is frozen:
+    its solver then restarts from a perfect warm start every step and gets cheaper. Opened limits keep
+    every episode running, so the env.step rows integrate the same trajectories as the mjx.step rows
+    and the difference between them is the environment's own cost.
+    """
+    env = HopperEnv(EnvParams(leg_tilt_limit_deg=89.0, frame_tilt_limit_deg=89.0))
     if options:
         env.mj_model = apply_options(env.mj_model, options)
         env.model = mjx.put_model(env.mj_model)
@@ -93,7 +99,10 @@ def timed(fn: Callable[[], object], repeats: int) -> tuple[list[float], list[flo
     return walls, cpus
 
 
-def row(what: str, cores: int, batch: int, steps: int, walls: list[float], cpus: list[float], **extra) -> dict:
+def row(
+    what: str, cores: int, batch: int, steps: int, walls: list[float], cpus: list[float], **extra
+) -> dict:
+    """One table row as a JSON-able dict; rates in steps per second."""
     n = batch * steps
     return {
         "what": what,
@@ -157,19 +166,21 @@ def native(threads: int, batch: int, steps: int, repeats: int, options: list[str
 
 
 def table(rows: list[dict], steps: int, options: list[str]) -> str:
+    """The markdown table; `vs native` divides by the native row with the same number of cores."""
     baseline = {r["cores"]: r["rate"] for r in rows if r["what"] == "native"}
     lines = [
         f"{steps}-step rollouts; model option changes: {' '.join(options) or 'none'}",
         "",
-        "| engine | cores | batch | steps/s (median) | min-max | CPU us/step | vs native, same cores | compile s |",
+        "| engine | cores | batch | steps/s | min-max | CPU us/step | vs native | compile s |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ratio = r["rate"] / baseline[r["cores"]] if r["cores"] in baseline else float("nan")
         compile_s = "" if r["compile_s"] is None else f"{r['compile_s']:.1f}"
+        spread = f"{r['rate_lo'] / 1e3:.1f}-{r['rate_hi'] / 1e3:.1f}k"
         lines.append(
-            f"| {r['what']} | {r['cores']} | {r['batch']} | {r['rate'] / 1e3:.1f}k "
-            f"| {r['rate_lo'] / 1e3:.1f}-{r['rate_hi'] / 1e3:.1f}k | {r['cpu_us']:.1f} | {ratio:.2f} | {compile_s} |"
+            f"| {r['what']} | {r['cores']} | {r['batch']} | {r['rate'] / 1e3:.1f}k | {spread} "
+            f"| {r['cpu_us']:.1f} | {ratio:.2f} | {compile_s} |"
         )
     return "\n".join(lines)
 

@@ -82,7 +82,9 @@ def main() -> None:
     tracked = Camera()
     panels = render_frames(model, qpos[[0, 2]], act[[0, 2]], camera=tracked, width=PANEL, height=PANEL)
     floor_view = Camera(lookat=(float(qpos[1, 0]), float(qpos[1, 1]), 0.13))
-    panels.insert(1, render_frames(model, qpos[[1]], act[[1]], camera=floor_view, width=PANEL, height=PANEL)[0])
+    panels.insert(
+        1, render_frames(model, qpos[[1]], act[[1]], camera=floor_view, width=PANEL, height=PANEL)[0]
+    )
     titles = (
         "standing (foot on the floor)",
         f"falling: foot {gaps[1]:.2f} m up, {FALL_TILT_DEG:g} deg tilt",
@@ -96,7 +98,10 @@ def main() -> None:
     fig.subplots_adjust(left=0.005, right=0.995, bottom=0.005, top=0.93, wspace=0.02)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out)
-    print(f"wrote {args.out}: foot gaps standing / falling / touchdown = " + " / ".join(f"{g:+.4f} m" for g in gaps))
+    print(
+        f"wrote {args.out}: foot gaps standing / falling / touchdown = "
+        + " / ".join(f"{g:+.4f} m" for g in gaps)
+    )
 
 
 if __name__ == "__main__":

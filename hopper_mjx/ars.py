@@ -183,6 +183,7 @@ class ARS:
             "mean_length_s": mean_len_s,
             "max_length_s": out.lengths.max() * env.dt,
             "sim_steps": out.lengths.sum(),
+            "sim_steps_computed": out.computed_steps.sum(),
             "sigma_returns": sigma,
             "drop_height": state.drop_height,
         }

@@ -1,4 +1,4 @@
-"""`hopper-mjx` command line: train from a JSON config, redraw a learning curve, drop the hopper.
+"""`hopper-mjx` command line: train from a JSON config, redraw a learning curve, evaluate a policy.
 
 Exit codes: 0 success, 2 bad input (config, arguments, output folder), 1 anything unexpected.
 The config is validated, and the output folder checked, before JAX initialises or anything is written.
@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import os
 import sys
 import time
@@ -125,6 +126,61 @@ def _cmd_plot(args: argparse.Namespace) -> None:
     print(f"wrote {out}")
 
 
+def _print_table(rows: list[dict]) -> None:
+    """Aligned columns, floats to 4 significant digits: readable in a terminal and in a log."""
+    cells = [[f"{v:.4g}" if isinstance(v, float) else str(v) for v in r.values()] for r in rows]
+    header = list(rows[0])
+    widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(header)]
+    for line in (header, *cells):
+        print("  ".join(c.rjust(w) for c, w in zip(line, widths, strict=True)))
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> None:
+    if args.episodes is not None and args.episodes < 1:
+        raise UsageError(f"--episodes: must be at least 1, got {args.episodes}")
+    if args.horizon_steps is not None and args.horizon_steps < 1:
+        raise UsageError(f"--horizon-steps: must be at least 1, got {args.horizon_steps}")
+    from hopper_mjx.policy import PolicyFileError, load_policy
+
+    try:
+        policy, raw = load_policy(args.policy)
+    except PolicyFileError as err:
+        raise UsageError(str(err)) from None
+    env_params = config_lib.from_dict(raw).env
+    _configure_devices("all")
+    from hopper_mjx import evaluate as ev
+
+    out = Path(args.out)
+    experiments = ev.EXPERIMENTS if args.experiment == "all" else (args.experiment,)
+    for name in experiments:
+        default_horizon = ev.LONG_HORIZON_STEPS if name == "long" else env_params.horizon_steps
+        horizon = args.horizon_steps or default_horizon
+        evaluator = ev.build_evaluator(dataclasses.replace(env_params, horizon_steps=horizon))
+        t0 = time.perf_counter()
+        if name == "frames":
+            table = ev.frames_experiment(evaluator, policy, out, seed=args.seed)
+        elif name == "long":
+            table = ev.long_experiment(evaluator, policy, out, episodes=args.episodes or 3, seed=args.seed)
+        else:
+            run = {
+                "heights": ev.heights_experiment,
+                "frequency": ev.frequency_experiment,
+                "perturbation": ev.perturbation_experiment,
+            }[name]
+            table = run(evaluator, policy, out, episodes=args.episodes or 10, seed=args.seed)
+        print(
+            f"{name}: {time.perf_counter() - t0:.0f} s, horizon {evaluator.horizon_s:g} s, outputs in {out}"
+        )
+        _print_table(table)
+        if name in ("heights", "perturbation"):
+            column = "height_m" if name == "heights" else "scale"
+            for ctrl, point in ev.breaking_points(table, column).items():
+                print(
+                    f"  {ctrl}: all reach the horizon up to {column} {point['last_all_success']}, "
+                    f"fewer than half from {point['first_below_half']}"
+                )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hopper-mjx", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -139,6 +195,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs", nargs="+", help="run folders")
     p.add_argument("--out", help="PNG path (default: RUN/learning_curve.png)")
     p.set_defaults(func=_cmd_plot)
+    p = sub.add_parser("evaluate", help="run the paper's evaluations of a policy file")
+    p.add_argument("--policy", required=True, help="policy file (.npz), e.g. runs/paper/policy_best.npz")
+    p.add_argument(
+        "--experiment",
+        required=True,
+        choices=("heights", "frequency", "perturbation", "long", "frames", "all"),
+        help="which evaluation (see hopper_mjx/evaluate.py)",
+    )
+    p.add_argument("--out", required=True, help="folder for the figures and tables")
+    p.add_argument(
+        "--episodes", type=int, help="seeded episodes per condition (default 10; long: 3; frames: 1)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the episodes' starts")
+    p.add_argument(
+        "--horizon-steps",
+        type=int,
+        help="episode horizon in simulation steps (default: the policy's task; long: 600000)",
+    )
+    p.set_defaults(func=_cmd_evaluate)
     return parser
 
 

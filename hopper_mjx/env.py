@@ -199,18 +199,27 @@ class HopperEnv:
         frame_ok = jnp.maximum(jnp.abs(fr[2, 0]), jnp.abs(fr[2, 1])) <= self._sin_frame_limit
         return finite & leg_ok & frame_ok
 
-    def reset(self, rng: jax.Array, drop_height: jax.Array | float | None = None) -> State:
-        """A drop from `drop_height` (default: the params') with a seeded tilt and rotation rate."""
+    def reset(
+        self,
+        rng: jax.Array,
+        drop_height: jax.Array | float | None = None,
+        perturbation_scale: jax.Array | float = 1.0,
+    ) -> State:
+        """A drop from `drop_height` (default: the params') with a seeded tilt and rotation rate.
+
+        `perturbation_scale` multiplies both the drawn tilt and rate (so their bounds), for measuring how
+        large a start a controller recovers from; 1 is the task's start, bit for bit.
+        """
         p = self.params
         height = p.drop_height if drop_height is None else drop_height
         k_axis, k_tilt, k_rate_axis, k_rate = jax.random.split(rng, 4)
         phi = jax.random.uniform(k_axis, (), minval=0.0, maxval=2 * jnp.pi)
-        tilt = jax.random.uniform(k_tilt, (), maxval=math.radians(p.start_tilt_deg))
+        tilt = perturbation_scale * jax.random.uniform(k_tilt, (), maxval=math.radians(p.start_tilt_deg))
         quat = jnp.array(
             [jnp.cos(tilt / 2), jnp.sin(tilt / 2) * jnp.cos(phi), jnp.sin(tilt / 2) * jnp.sin(phi), 0.0]
         )
         psi = jax.random.uniform(k_rate_axis, (), minval=0.0, maxval=2 * jnp.pi)
-        rate = jax.random.uniform(k_rate, (), maxval=p.start_ang_vel)
+        rate = perturbation_scale * jax.random.uniform(k_rate, (), maxval=p.start_ang_vel)
         omega_world = rate * jnp.array([jnp.cos(psi), jnp.sin(psi), 0.0])
         omega_local = quat_to_mat(quat).T @ omega_world
         qpos, qvel = self._qpos0, jnp.zeros(self.model.nv, dtype=jnp.float32)

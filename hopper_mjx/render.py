@@ -1,10 +1,11 @@
 """Headless pictures of the hopper with MuJoCo's offscreen OpenGL renderer.
 
-MuJoCo picks its OpenGL backend from MUJOCO_GL when `mujoco` is first imported, and that default (GLFW)
-needs a display. Importing this module as `hopper_mjx.render` always imports `hopper_mjx.env`, and with it
-`mujoco`, first, so setting MUJOCO_GL here cannot steer mujoco's own choice. This module therefore
-creates its GL context itself, from MUJOCO_GL as it reads at that moment (EGL unless the caller chose
-another backend), and drives the `mjr_*` renderer directly rather than through `mujoco.Renderer`.
+MuJoCo picks the OpenGL backend of `mujoco.Renderer` from MUJOCO_GL once, when `mujoco` is first
+imported, and its default (GLFW) needs a display. `import hopper_mjx.render` runs the package's
+`__init__`, which imports `hopper_mjx.env` and with it `mujoco`, before this module's first line, so no
+setting made here reaches that choice. This module therefore creates its GL context itself, of the
+backend MUJOCO_GL names when `render_frames` runs (EGL unless the caller chose another), and drives the
+`mjr_*` renderer directly rather than through `mujoco.Renderer`.
 
 The robot is small (0.2 m tall, rods of 2 mm radius, cables 1.5 mm wide): at a useful camera distance the
 rods and cables are a pixel or two wide. `widen` thickens them in the rendered scene only; the model's
@@ -18,8 +19,8 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-# Before the first `import mujoco` of the process (a script importing this module first), this also
-# selects mujoco's own default; after it, `_gl_context` below still reads it.
+# The one place the default lives: `_gl_context` reads it, and child processes inherit it, so their own
+# first `import mujoco` picks EGL as well.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import matplotlib.image
@@ -49,7 +50,7 @@ class Camera:
 
 def _gl_context(width: int, height: int):
     """An offscreen GL context of the backend MUJOCO_GL names (see the module docstring for why here)."""
-    backend = os.environ.get("MUJOCO_GL", "egl").lower()
+    backend = os.environ["MUJOCO_GL"].lower()
     if backend == "egl":
         from mujoco.egl import GLContext
     elif backend == "osmesa":

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -24,10 +25,12 @@ Policy = Callable[[jax.Array, State], jax.Array]
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
 class RolloutStats:
-    """Per-rollout returns and lengths, and the statistics of the states they visited."""
+    """Per-rollout returns and lengths, the simulation steps each device computed (its batch times the
+    steps its loop ran, episodes that had ended included), and the statistics of the states visited."""
 
     returns: jax.Array
     lengths: jax.Array
+    computed_steps: jax.Array
     obs_count: jax.Array
     obs_sum: jax.Array
     obs_sumsq: jax.Array
@@ -43,6 +46,7 @@ def rollout(
     stats_centre: jax.Array,
     max_control_steps: int,
     chunk: int,
+    perturbation_scales: jax.Array | None = None,
 ) -> RolloutStats:
     """Simulate a batch of episodes (one per row of `params`/`rngs`/`heights`) until all have ended.
 
@@ -50,6 +54,7 @@ def rollout(
     fall at 0.5 s costs 0.5 s of simulation. Rows with `valid` False (padding) start as done: they cost
     nothing and add no statistics. Observation sums are taken around `stats_centre` (the current running
     mean) to keep float32 sums of squares accurate; non-finite states are excluded.
+    `perturbation_scales` (one per row, None: all 1) scale each row's start perturbation (`env.reset`).
     """
     step = jax.vmap(lambda p, s: env.step(s, policy(p, s)))
 
@@ -70,18 +75,27 @@ def rollout(
         carry, _ = jax.lax.scan(chunk_body, carry, None, length=chunk)
         return t + chunk, carry
 
-    state0 = jax.vmap(env.reset)(rngs, heights)
-    state0 = dataclasses.replace(state0, done=~valid)
+    state0 = _start(env, rngs, heights, valid, perturbation_scales)
     zeros = jnp.zeros(env.observation_size)
     carry0 = (state0, jnp.zeros(()), zeros, zeros)
-    _, (state, count, total, total_sq) = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry0))
+    t, (state, count, total, total_sq) = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry0))
     return RolloutStats(
         returns=state.steps.astype(jnp.float32),
         lengths=state.steps,
+        computed_steps=(t * env.action_repeat * rngs.shape[0])[None],
         obs_count=count,
         obs_sum=total,
         obs_sumsq=total_sq,
     )
+
+
+def _start(
+    env: HopperEnv, rngs: jax.Array, heights: jax.Array, valid: jax.Array, scales: jax.Array | None
+) -> State:
+    """The batch's start states; rows with `valid` False start as done."""
+    scales = jnp.ones_like(heights) if scales is None else scales
+    state0 = jax.vmap(env.reset)(rngs, heights, scales)
+    return dataclasses.replace(state0, done=~valid)
 
 
 def pad_to(n: int, multiple: int) -> int:
@@ -91,6 +105,13 @@ def pad_to(n: int, multiple: int) -> int:
 def control_steps(env: HopperEnv, horizon_steps: int, chunk: int) -> int:
     """Control steps that cover `horizon_steps` simulation steps, rounded up to whole chunks."""
     return pad_to(-(-horizon_steps // env.action_repeat), chunk)
+
+
+def _pad_rows(tree, padded: int):
+    """Every leaf's rows repeated from the last up to `padded` rows, so the batch splits evenly."""
+    return jax.tree_util.tree_map(
+        lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - x.shape[0], axis=0)]), tree
+    )
 
 
 def simulate(
@@ -103,6 +124,7 @@ def simulate(
     stats_centre: jax.Array,
     max_control_steps: int,
     chunk: int,
+    perturbation_scales: jax.Array | None = None,
 ) -> RolloutStats:
     """`rollout` with the batch padded to a multiple of the device count and split over the mesh.
 
@@ -111,12 +133,10 @@ def simulate(
     """
     n = rngs.shape[0]
     padded = pad_to(n, mesh.devices.size)
+    scales = jnp.ones_like(heights) if perturbation_scales is None else perturbation_scales
 
-    def pad(x):
-        return jnp.concatenate([x, jnp.repeat(x[-1:], padded - n, axis=0)])
-
-    def local(p, r, h, v, centre):
-        out = rollout(env, policy, p, r, h, v, centre, max_control_steps, chunk)
+    def local(p, r, h, sc, v, centre):
+        out = rollout(env, policy, p, r, h, v, centre, max_control_steps, chunk, sc)
         summed = jax.lax.psum((out.obs_count, out.obs_sum, out.obs_sumsq), mesh.axis_names[0])
         return dataclasses.replace(out, obs_count=summed[0], obs_sum=summed[1], obs_sumsq=summed[2])
 
@@ -124,35 +144,90 @@ def simulate(
     sharded = jax.shard_map(
         local,
         mesh=mesh,
-        in_specs=(batch, batch, batch, batch, replicated),
-        out_specs=RolloutStats(batch, batch, replicated, replicated, replicated),
+        in_specs=(batch, batch, batch, batch, batch, replicated),
+        out_specs=RolloutStats(batch, batch, batch, replicated, replicated, replicated),
         check_vma=False,  # MJX internals build scan carries that vma typing cannot follow
     )
     valid = jnp.arange(padded) < n
-    out = sharded(jax.tree_util.tree_map(pad, params), pad(rngs), pad(heights), valid, stats_centre)
+    out = sharded(*_pad_rows((params, rngs, heights, scales), padded), valid, stats_centre)
     return dataclasses.replace(out, returns=out.returns[:n], lengths=out.lengths[:n])
+
+
+def record(
+    mesh: Mesh,
+    env: HopperEnv,
+    policy: Policy,
+    params,
+    rngs: jax.Array,
+    heights: jax.Array,
+    probe: Callable[[State], Any],
+    every: int,
+    count: int,
+) -> tuple[jax.Array, Any]:
+    """Episodes as in `simulate`, traced at a reduced rate: (lengths, records).
+
+    `probe(state)` is stored at the start and after every `every` control steps, `count` times, so
+    records have shape (row, count + 1, ...) and a 10-minute episode costs kilobytes, not a copy of
+    every state. The loop stops once every row has ended, leaving later records zero; a row that ended
+    before the others repeats its final state.
+    """
+    n = rngs.shape[0]
+    padded = pad_to(n, mesh.devices.size)
+    step = jax.vmap(lambda p, s: env.step(s, policy(p, s)))
+    probe_rows = jax.vmap(probe)
+
+    def local(p, r, h, v):
+        state0 = _start(env, r, h, v, None)
+        first = probe_rows(state0)
+        buffer = jax.tree_util.tree_map(
+            lambda x: jnp.zeros((x.shape[0], count + 1, *x.shape[1:]), x.dtype).at[:, 0].set(x), first
+        )
+
+        def cond(loop):
+            i, state, _ = loop
+            return (i < count) & jnp.any(~state.done)
+
+        def body(loop):
+            i, state, buf = loop
+            state, _ = jax.lax.scan(lambda s, _: (step(p, s), None), state, None, length=every)
+            buf = jax.tree_util.tree_map(lambda b, x: b.at[:, i + 1].set(x), buf, probe_rows(state))
+            return i + 1, state, buf
+
+        _, state, buf = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), state0, buffer))
+        return state.steps, buf
+
+    batch = PartitionSpec(mesh.axis_names[0])
+    sharded = jax.shard_map(
+        local, mesh=mesh, in_specs=(batch,) * 4, out_specs=(batch, batch), check_vma=False
+    )
+    lengths, records = sharded(*_pad_rows((params, rngs, heights), padded), jnp.arange(padded) < n)
+    return lengths[:n], jax.tree_util.tree_map(lambda x: x[:n], records)
+
+
+def make_row_evaluator(
+    env: HopperEnv, mesh: Mesh, policy: Policy, chunk: int = 100
+) -> Callable[..., jax.Array]:
+    """A jitted `(params, rngs, heights, perturbation_scales) -> episode lengths in simulation steps`:
+    one episode per row, acting with `policy(row's params, state)`, so rows may differ in anything the
+    policy reads from its parameters (weights, controller, control rate)."""
+    max_steps = control_steps(env, env.params.horizon_steps, chunk)
+
+    def evaluate(params, rngs: jax.Array, heights: jax.Array, scales: jax.Array) -> jax.Array:
+        zero = jnp.zeros(env.observation_size)
+        return simulate(mesh, env, policy, params, rngs, heights, zero, max_steps, chunk, scales).lengths
+
+    return jax.jit(evaluate)
 
 
 def make_evaluator(env: HopperEnv, mesh: Mesh, chunk: int = 100) -> Callable[..., jax.Array]:
     """A jitted `(policy, rng, heights) -> episode lengths in simulation steps` for one LinearPolicy:
     one episode per entry of `heights`, each from its own seeded start drawn from `rng`."""
-    max_steps = control_steps(env, env.params.horizon_steps, chunk)
+    evaluate_rows = make_row_evaluator(env, mesh, lambda p, s: p(s.obs), chunk)
 
     def evaluate(policy: LinearPolicy, rng: jax.Array, heights: jax.Array) -> jax.Array:
         m = heights.shape[0]
         rows = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (m, *x.shape)), policy)
-        out = simulate(
-            mesh,
-            env,
-            lambda p, s: p(s.obs),
-            rows,
-            jax.random.split(rng, m),
-            heights,
-            jnp.zeros(env.observation_size),
-            max_steps,
-            chunk,
-        )
-        return out.lengths
+        return evaluate_rows(rows, jax.random.split(rng, m), heights, jnp.ones_like(heights))
 
     return jax.jit(evaluate)
 

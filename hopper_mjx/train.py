@@ -120,6 +120,7 @@ def train(
                 "iteration": it + 1,
                 "episodes": int(state.episodes),
                 "sim_steps": int(m["sim_steps"]),
+                "sim_steps_computed": int(m["sim_steps_computed"]),
                 "mean_length_s": float(m["mean_length_s"]),
                 "max_length_s": float(m["max_length_s"]),
                 "drop_height": float(m["drop_height"]),

@@ -28,7 +28,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from hopper_mjx.env import ACTION_SIZE, EnvParams, HopperEnv, State
+# Two CPU devices, as the CLI sets up on this 2-core machine, so the sharded rollout path is tested.
+jax.config.update("jax_num_cpu_devices", 2)
+
+from hopper_mjx.env import ACTION_SIZE, EnvParams, HopperEnv, State  # noqa: E402
 
 with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx

@@ -4,14 +4,19 @@ import dataclasses
 import json
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from hopper_mjx import cli
 from hopper_mjx.config import ARSConfig, TrainConfig, to_dict
+from hopper_mjx.config import load as load_config
 from hopper_mjx.env import EnvParams
-from hopper_mjx.policy import load_policy
-from hopper_mjx.train import WALL_CLOCK_KEYS, read_metrics, train
+from hopper_mjx.policy import LinearPolicy, load_policy
+from hopper_mjx.train import WALL_CLOCK_KEYS, build, read_metrics, train
+
+QUICK = Path(__file__).resolve().parent.parent / "experiments" / "configs" / "quick.json"
 
 TINY = TrainConfig(
     seed=3,
@@ -109,3 +114,16 @@ def test_existing_run_is_not_overwritten_without_a_flag(uninterrupted, tmp_path,
     assert cli.main(["train", "--config", cfg, "--out", str(out)]) == 2
     assert "--resume" in capsys.readouterr().err
     assert (out / "metrics.jsonl").read_text() == before
+
+
+def test_short_hopper_run_beats_the_zero_policy(tmp_path):
+    """15 iterations of quick.json (480 episodes from the 1 m drop) lengthen the evaluated episodes
+    by at least 40% over the do-nothing policy on the same 10 seeded starts."""
+    cfg = dataclasses.replace(load_config(QUICK), iterations=15, eval_every=15, checkpoint_every=15)
+    train(cfg, tmp_path)
+    env, _, evaluate = build(cfg)
+    policy, _ = load_policy(tmp_path / "policy_final.npz")
+    key, heights = jax.random.PRNGKey(99), jnp.full((10,), cfg.env.drop_height)
+    learned = float(np.mean(evaluate(policy, key, heights))) * env.dt
+    zero = float(np.mean(evaluate(LinearPolicy.zero(), key, heights))) * env.dt
+    assert learned >= 1.4 * zero, (learned, zero)
