@@ -25,7 +25,7 @@ TINY = TrainConfig(
     eval_episodes=2,
     checkpoint_every=2,
     num_devices=1,
-    env=EnvParams(drop_height=0.05, horizon_steps=400),
+    env=EnvParams(drop_height=0.05, horizon_steps=1000),
     ars=ARSConfig(num_directions=2, top_directions=1, chunk_control_steps=50),
 )
 
@@ -49,7 +49,7 @@ def test_run_writes_its_outputs(uninterrupted):
     assert config == to_dict(TINY)
     assert policy.weights.shape == (8, 44) and np.any(np.asarray(policy.weights) != 0)
     assert (out / "policy_best.npz").exists() and (out / "learning_curve.png").stat().st_size > 1000
-    assert all(0 < r["mean_length_s"] <= 0.4 + 1e-6 for r in rows), rows
+    assert all(0 < r["mean_length_s"] < 1.0 for r in rows), rows
 
 
 def test_resume_reproduces_uninterrupted_run(uninterrupted, tmp_path):
