@@ -40,16 +40,35 @@ def plot_learning_curve(
         if evals:
             ax.plot(*zip(*evals, strict=True), "o", ms=3, label=f"{label}: evaluation")
     if len(runs) > 1:
-        end = min(rows[-1]["episodes"] for rows in runs)
-        grid = np.linspace(0, end, 200)
-        curves = np.stack(
-            [
-                np.interp(grid, [r["episodes"] for r in rows], [r["mean_length_s"] for r in rows])
-                for rows in runs
-            ]
-        )
+        grid, curves = _on_common_grid(runs)
         ax.fill_between(grid, curves.min(0), curves.max(0), color="k", alpha=0.15, label="min-max")
         ax.plot(grid, curves.mean(0), "k", lw=2, label=f"mean of {len(runs)} runs")
+    _finish(fig, ax, path, horizon_s, title)
+
+
+def _on_common_grid(runs: Sequence[Sequence[dict[str, Any]]]) -> tuple[np.ndarray, np.ndarray]:
+    """Rollout mean lengths of several runs interpolated onto one episode grid (up to the shortest run)."""
+    end = min(rows[-1]["episodes"] for rows in runs)
+    grid = np.linspace(0, end, 200)
+    curves = np.stack(
+        [np.interp(grid, [r["episodes"] for r in rows], [r["mean_length_s"] for r in rows]) for rows in runs]
+    )
+    return grid, curves
+
+
+def plot_learning_curves_by_group(
+    groups: dict[str, Sequence[Sequence[dict[str, Any]]]], path: str | Path, horizon_s: float
+) -> None:
+    """A sweep's comparison: per setting, the mean over its seeds and the min-max band."""
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for label, runs in groups.items():
+        grid, curves = _on_common_grid(runs)
+        (line,) = ax.plot(grid, curves.mean(0), lw=1.5, label=f"{label} ({len(runs)} seeds)")
+        ax.fill_between(grid, curves.min(0), curves.max(0), color=line.get_color(), alpha=0.15)
+    _finish(fig, ax, path, horizon_s, "ARS sweep: mean episode length of the rollouts")
+
+
+def _finish(fig, ax, path: str | Path, horizon_s: float, title: str) -> None:
     ax.axhline(horizon_s, color="gray", ls="--", lw=0.8)
     ax.set_xlabel("episodes")
     ax.set_ylabel("mean episode length (s)")

@@ -1,0 +1,81 @@
+"""Sweeps: validated before the first run, every combination run, finished runs skipped on restart."""
+
+import json
+
+import pytest
+
+from hopper_mjx.config import ConfigError
+from hopper_mjx.sweep import plan, run_sweep
+from hopper_mjx.train import train
+
+# The task and algorithm of test_train's TINY run, so the compiled iteration is shared in one session.
+BASE = {
+    "iterations": 2,
+    "eval_every": 2,
+    "eval_episodes": 2,
+    "checkpoint_every": 2,
+    "num_devices": 1,
+    "env": {"drop_height": 0.05, "horizon_steps": 1000},
+    "ars": {"num_directions": 2, "top_directions": 1, "chunk_control_steps": 50},
+}
+
+
+def _sweep(tmp_path, **spec):
+    path = tmp_path / "sweep.json"
+    path.write_text(json.dumps({"base": BASE, **spec}))
+    return path
+
+
+def test_plan_expands_grid_list_and_seeds(tmp_path):
+    """A 2x2 grid plus one listed override set, times 2 seeds, gives 10 validated runs."""
+    path = _sweep(
+        tmp_path,
+        grid={"ars.step_size": [0.01, 0.02], "env.start_ang_vel": [0.0, 0.1]},
+        list=[{"ars.noise_std": 0.05}],
+        seeds=[0, 1],
+    )
+    runs, solved = plan(path)
+    assert len(runs) == 10 and solved == 0.9
+    assert {
+        (c.ars.step_size, c.env.start_ang_vel, c.seed) for _, o, c in runs if o and "ars.step_size" in o
+    } == {(a, b, s) for a in (0.01, 0.02) for b in (0.0, 0.1) for s in (0, 1)}
+    assert len({name for name, _, _ in runs}) == 10
+
+
+@pytest.mark.parametrize(
+    ("spec", "key"),
+    [
+        ({"grid": {"ars.stepsize": [0.1]}}, "ars.stepsize: unknown key"),
+        ({"grid": {"env.drop_height": [-1.0]}}, "env.drop_height"),
+        ({"list": [{"ars.num_directions": "x"}]}, "ars.num_directions: expected int"),
+        ({"list": [{"seed": 3}]}, "seeds"),
+        ({"seeds": []}, "sweep.seeds"),
+        ({"gird": {}}, "sweep.gird: unknown key"),
+    ],
+)
+def test_invalid_sweep_fails_before_any_run_naming_the_key(tmp_path, spec, key):
+    """A bad key anywhere in the sweep stops it before the first run starts."""
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        run_sweep(_sweep(tmp_path, **spec), tmp_path / "out", train_fn=pytest.fail)
+    assert not (tmp_path / "out").exists()
+
+
+def test_sweep_runs_everything_then_skips_finished_runs(tmp_path):
+    """Two budgets run and are summarised; a restart trains nothing and gives the same table."""
+    path = _sweep(tmp_path, grid={"iterations": [2, 4]})
+    calls = []
+
+    def counting_train(cfg, out, resume=False):
+        calls.append(out.name)
+        return train(cfg, out, resume=resume)
+
+    first = run_sweep(path, tmp_path / "out", counting_train, log=lambda _: None)
+    assert len(calls) == 2 and len(first) == 2
+    assert [r["episodes"] for r in first] == [8, 16]
+    assert all(r["final_eval_s"] is not None for r in first)
+    summary = (tmp_path / "out" / "summary.md").read_text()
+    assert summary.count("\n") == 4 and "iterations" in summary
+    assert (tmp_path / "out" / "summary.csv").exists() and (tmp_path / "out" / "learning_curves.png").exists()
+    again = run_sweep(path, tmp_path / "out", counting_train, log=lambda _: None)
+    assert len(calls) == 2
+    assert again == first
