@@ -9,7 +9,7 @@ Run folder layout:
 
 Resuming restores the newest checkpoint, drops metric rows written after it, and continues: because
 all randomness flows from the checkpointed RNG state and the seed, the resumed run reproduces the
-uninterrupted one's metrics exactly (apart from wall-clock columns).
+uninterrupted one's metrics exactly (apart from the MACHINE_KEYS columns).
 """
 
 from __future__ import annotations
@@ -34,8 +34,9 @@ from hopper_mjx.policy import LinearPolicy, save_policy
 from hopper_mjx.rollout import device_mesh, make_evaluator
 
 Row = dict[str, Any]
-WALL_CLOCK_KEYS = ("wall_s", "iteration_s", "steps_per_s")
-"""Metric columns that measure this machine, not the run: they differ between identical runs."""
+MACHINE_KEYS = ("wall_s", "iteration_s", "steps_per_s", "sim_steps_computed")
+"""Metric columns that measure the machine (timings) or the device layout (each device's loop stops on
+its own), not the learning: they may differ between identical runs."""
 
 
 def read_metrics(path: Path) -> list[Row]:

@@ -14,7 +14,7 @@ from hopper_mjx.config import ARSConfig, TrainConfig, to_dict
 from hopper_mjx.config import load as load_config
 from hopper_mjx.env import EnvParams
 from hopper_mjx.policy import LinearPolicy, load_policy
-from hopper_mjx.train import WALL_CLOCK_KEYS, build, read_metrics, train
+from hopper_mjx.train import MACHINE_KEYS, build, read_metrics, train
 
 QUICK = Path(__file__).resolve().parent.parent / "experiments" / "configs" / "quick.json"
 
@@ -31,7 +31,7 @@ TINY = TrainConfig(
 
 
 def _learning_columns(rows):
-    return [{k: v for k, v in r.items() if k not in WALL_CLOCK_KEYS} for r in rows]
+    return [{k: v for k, v in r.items() if k not in MACHINE_KEYS} for r in rows]
 
 
 @pytest.fixture(scope="module")
