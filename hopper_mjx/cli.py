@@ -160,7 +160,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         if name == "frames":
             table = ev.frames_experiment(evaluator, policy, out, seed=args.seed)
         elif name == "long":
-            table = ev.long_experiment(evaluator, policy, out, episodes=args.episodes or 3, seed=args.seed)
+            table = ev.long_experiment(evaluator, policy, out, episodes=args.episodes or 4, seed=args.seed)
         else:
             run = {
                 "heights": ev.heights_experiment,
@@ -181,6 +181,22 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
                 )
 
 
+def _cmd_sweep(args: argparse.Namespace) -> None:
+    from hopper_mjx.sweep import plan, run_sweep
+
+    runs, _ = plan(args.sweep)
+    _configure_devices(
+        max((cfg.num_devices for _, _, cfg in runs), key=lambda n: 1 << 30 if n == "all" else n)
+    )
+    from hopper_mjx.train import train
+
+    def train_with_progress(cfg, out, resume=False):
+        return train(cfg, out, resume=resume, progress=Progress())
+
+    table = run_sweep(args.sweep, args.out, train_with_progress)
+    print(f"done: {len(table)} runs; summary in {Path(args.out) / 'summary.md'}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hopper-mjx", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -195,6 +211,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs", nargs="+", help="run folders")
     p.add_argument("--out", help="PNG path (default: RUN/learning_curve.png)")
     p.set_defaults(func=_cmd_plot)
+    p = sub.add_parser("sweep", help="train every combination of a sweep file (skips finished runs)")
+    p.add_argument("sweep", help="sweep JSON file (see experiments/sweeps)")
+    p.add_argument("--out", required=True, help="folder for the runs and the summary")
+    p.set_defaults(func=_cmd_sweep)
     p = sub.add_parser("evaluate", help="run the paper's evaluations of a policy file")
     p.add_argument("--policy", required=True, help="policy file (.npz), e.g. runs/paper/policy_best.npz")
     p.add_argument(
@@ -205,7 +225,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, help="folder for the figures and tables")
     p.add_argument(
-        "--episodes", type=int, help="seeded episodes per condition (default 10; long: 3; frames: 1)"
+        "--episodes", type=int, help="seeded episodes per condition (default 10; long: 4; frames: 1)"
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes' starts")
     p.add_argument(
