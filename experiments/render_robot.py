@@ -1,11 +1,12 @@
-"""Render the README picture of the hopper: standing, falling, and at touchdown, side by side.
+"""Render the README picture of the hopper: standing, falling, and just after touchdown, side by side.
 
 The poses come from native MuJoCo (float64, open loop, motors still) on the model in `assets/hopper.xml`:
   standing   foot set on the floor, symmetric, then 1 s to settle under the 120 N cable pretension;
   falling    a 1 m drop tilted by 3 deg, 0.1 m before the foot lands, camera fixed on the floor so the gap
              shows;
-  touchdown  the same drop at its deepest compression (lowest frame), where the frame has slid down the
-             leg and the bottom cables carry the landing.
+  landing    the same drop 18 ms after the foot lands: the leg has stopped, the heavier frame has slid
+             down it to 2 cm above the floor, the bottom cables are slack and the top ones stretched by
+             0.1 m, near their 300 N cap. (A few ms later the frame's corners hit the floor.)
 Slack cables (length below rest length) are drawn faded.
 
 Usage: python experiments/render_robot.py [--out docs/hopper.png]
@@ -30,6 +31,7 @@ from hopper_mjx.render import Camera, render_frames
 PANEL = 420
 FALL_TILT_DEG = 3.0
 FALL_GAP = 0.1
+AFTER_TOUCHDOWN_STEPS = 18
 
 
 def _start(model: mujoco.MjModel, centre_z: float, tilt_deg: float) -> mujoco.MjData:
@@ -49,27 +51,28 @@ def _foot_gap(model: mujoco.MjModel, data: mujoco.MjData) -> float:
 
 
 def poses(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(qpos, act, foot gap) of the standing, falling and touchdown poses, one row each."""
+    """(qpos, act, foot gap) of the standing, falling and landing poses, one row each."""
     key_z = float(model.key("drop").qpos[2])
     stand = _start(model, key_z - 1.0, 0.0)
     for _ in range(1000):
         mujoco.mj_step(model, stand)
     mujoco.mj_fwdPosition(model, stand)
+    rows = [(stand.qpos.copy(), stand.act.copy(), _foot_gap(model, stand))]
 
     drop = _start(model, key_z, FALL_TILT_DEG)
-    frame_z = model.jnt_qposadr[model.body_jntadr[model.body("frame").id]] + 2
-    falling, deepest = None, None
-    for _ in range(1000):
+    landed_at = None
+    for step in range(1000):
         mujoco.mj_step(model, drop)
         mujoco.mj_fwdPosition(model, drop)
-        if falling is None and _foot_gap(model, drop) < FALL_GAP:
-            falling = (drop.qpos.copy(), drop.act.copy(), _foot_gap(model, drop))
-        if falling is not None and (deepest is None or drop.qpos[frame_z] < deepest[0][frame_z]):
-            deepest = (drop.qpos.copy(), drop.act.copy(), _foot_gap(model, drop))
-    if falling is None or deepest is None:
-        raise RuntimeError("the drop did not reach the floor within 1 s")
-    rows = [(stand.qpos.copy(), stand.act.copy(), _foot_gap(model, stand)), falling, deepest]
-    return tuple(np.array(column) for column in zip(*rows, strict=True))
+        gap = _foot_gap(model, drop)
+        if len(rows) == 1 and gap < FALL_GAP:
+            rows.append((drop.qpos.copy(), drop.act.copy(), gap))
+        if landed_at is None and gap <= 0.0:
+            landed_at = step
+        if landed_at is not None and step == landed_at + AFTER_TOUCHDOWN_STEPS:
+            rows.append((drop.qpos.copy(), drop.act.copy(), gap))
+            return tuple(np.array(column) for column in zip(*rows, strict=True))
+    raise RuntimeError("the drop did not reach the floor within 1 s")
 
 
 def main() -> None:
@@ -79,16 +82,20 @@ def main() -> None:
 
     model = load_model()
     qpos, act, gaps = poses(model)
-    tracked = Camera()
-    panels = render_frames(model, qpos[[0, 2]], act[[0, 2]], camera=tracked, width=PANEL, height=PANEL)
-    floor_view = Camera(lookat=(float(qpos[1, 0]), float(qpos[1, 1]), 0.13))
-    panels.insert(
-        1, render_frames(model, qpos[[1]], act[[1]], camera=floor_view, width=PANEL, height=PANEL)[0]
+    cameras = (
+        Camera(),
+        # Fixed on the floor below the robot, so the remaining gap shows.
+        Camera(lookat=(float(qpos[1, 0]), float(qpos[1, 1]), 0.13)),
+        Camera(),
     )
+    panels = [
+        render_frames(model, qpos[[i]], act[[i]], camera=camera, width=PANEL, height=PANEL)[0]
+        for i, camera in enumerate(cameras)
+    ]
     titles = (
         "standing (foot on the floor)",
         f"falling: foot {gaps[1]:.2f} m up, {FALL_TILT_DEG:g} deg tilt",
-        "touchdown: frame at its lowest; slack cables faded",
+        f"{AFTER_TOUCHDOWN_STEPS} ms after touchdown (slack cables faded)",
     )
     fig, axes = plt.subplots(1, len(panels), figsize=(len(panels) * PANEL / 100, PANEL / 100 + 0.35), dpi=100)
     for ax, image, title in zip(axes, panels, titles, strict=True):
@@ -99,7 +106,7 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out)
     print(
-        f"wrote {args.out}: foot gaps standing / falling / touchdown = "
+        f"wrote {args.out}: foot gaps standing / falling / landing = "
         + " / ".join(f"{g:+.4f} m" for g in gaps)
     )
 

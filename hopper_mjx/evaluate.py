@@ -39,8 +39,9 @@ import numpy as np
 from jax.sharding import Mesh
 
 from hopper_mjx.env import EnvParams, HopperEnv, State
-from hopper_mjx.lqr import design_lqr
+from hopper_mjx.lqr import design_lqr, free_joints
 from hopper_mjx.policy import LinearPolicy
+from hopper_mjx.render import render_frames
 from hopper_mjx.rollout import device_mesh, make_row_evaluator, record
 
 matplotlib.use("Agg")
@@ -49,7 +50,11 @@ import matplotlib.pyplot as plt
 
 EXPERIMENTS = ("heights", "frequency", "perturbation", "long", "frames")
 CONTROLLERS = ("policy", "lqr", "zero")
-COLOURS = {"policy": "tab:blue", "lqr": "tab:orange", "zero": "tab:gray"}
+# The policy's action is a target change per control step, so deciding every k-th step alone cuts its
+# commanded rest-length speed k-fold; "policy_xk" multiplies its decisions by k to keep that speed
+# (the LQR's action is a velocity times the period, so it keeps it by construction).
+RATE_CONTROLLERS = (*CONTROLLERS, "policy_xk")
+COLOURS = {"policy": "tab:blue", "lqr": "tab:orange", "zero": "tab:gray", "policy_xk": "tab:green"}
 
 HEIGHTS_M = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
 HOLDS = (1, 2, 3, 4, 5, 8, 10)  # control steps per decision: 1000, 500, 333, 250, 200, 125, 100 Hz
@@ -68,10 +73,11 @@ STRIP_AFTER_TOUCHDOWN_S = (0.03, 0.1, 0.3, 1.0)
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
 class Controller:
-    """One batch row's controller: its linear policy, or the LQR if `use_lqr`, deciding every `hold`
-    control steps."""
+    """One batch row's controller: its linear policy (its output times `gain`), or the LQR if `use_lqr`,
+    deciding every `hold` control steps."""
 
     policy: LinearPolicy
+    gain: jax.Array
     use_lqr: jax.Array
     hold: jax.Array
 
@@ -116,25 +122,31 @@ class Evaluator:
         self.lqr = design_lqr(env.mj_model)
         self._lengths = make_row_evaluator(env, mesh, self.act, chunk)
         self._traces: dict[tuple[int, int], Any] = {}
+        self._leg_qadr = free_joints(env.mj_model)[1][0]
 
     @property
     def horizon_s(self) -> float:
         return self.env.params.horizon_steps * self.env.dt
 
     def act(self, row: Controller, state: State) -> jax.Array:
+        """The row's decision every `hold` control steps; between them `target - rest length`, the
+        action whose target is the previous one, as an environment at 1 / hold of the rate would hold it."""
         period = row.hold * self.env.action_repeat  # simulation steps per decision
-        decided = jnp.where(row.use_lqr, self.lqr.action(state, period * self.env.dt), row.policy(state.obs))
+        linear = row.gain * row.policy(state.obs)
+        decided = jnp.where(row.use_lqr, self.lqr.action(state, period * self.env.dt), linear)
         return jnp.where(state.steps % period == 0, decided, state.target - state.data.act)
 
     def rows(self, policy: LinearPolicy, controller: str, holds: np.ndarray) -> Controller:
-        """Batch rows of `controller` ("policy", "lqr" or "zero"). Every kind carries a policy of the
+        """Batch rows of `controller` (one of RATE_CONTROLLERS). Every kind carries a policy of the
         same action scale, since that is a static field: any mix of rows shares one compile."""
-        if controller not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
-        linear = LinearPolicy.zero(policy.action_scale) if controller != "policy" else policy
+        if controller not in RATE_CONTROLLERS:
+            raise ValueError(f"controller must be one of {RATE_CONTROLLERS}, got {controller!r}")
+        learned = controller in ("policy", "policy_xk")
+        linear = policy if learned else LinearPolicy.zero(policy.action_scale)
         n = len(holds)
         return Controller(
             policy=jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), linear),
+            gain=jnp.asarray(holds if controller == "policy_xk" else np.ones(n), jnp.float32),
             use_lqr=jnp.full(n, controller == "lqr"),
             hold=jnp.asarray(holds, jnp.int32),
         )
@@ -176,7 +188,12 @@ class Evaluator:
         return np.asarray(steps) * self.env.dt, {k: np.asarray(v) for k, v in records.items()}
 
     def _probe(self, state: State) -> dict[str, jax.Array]:
-        leg, frame = self.env.tilts(state.data)
+        """What a trace keeps. The leg's tilt is taken from its quaternion, 2 asin |(x, y)|, rather than
+        as `env.tilts` does, arccos of the float32 cosine, which cannot resolve tilts below 0.03 deg, the
+        size a settled stance reaches."""
+        _, frame = self.env.tilts(state.data)
+        quat = state.data.qpos[self._leg_qadr + 3 : self._leg_qadr + 7]
+        leg = 2.0 * jnp.arcsin(jnp.minimum(jnp.linalg.norm(quat[1:3]) / jnp.linalg.norm(quat), 1.0))
         return {
             "leg_tilt_deg": jnp.degrees(leg),
             "frame_tilt_deg": jnp.degrees(frame),
@@ -193,6 +210,11 @@ def build_evaluator(params: EnvParams) -> Evaluator:
     return Evaluator(HopperEnv(params), device_mesh())
 
 
+def reached(lengths_s: np.ndarray, horizon_s: float) -> np.ndarray:
+    """Which episodes lasted the horizon (lengths are whole steps, so exact up to round-off)."""
+    return lengths_s >= horizon_s - 1e-9
+
+
 def summarise(lengths_s: np.ndarray, horizon_s: float) -> dict[str, float]:
     """Mean, spread and success fraction (episodes that reached the horizon) of one condition."""
     return {
@@ -200,8 +222,15 @@ def summarise(lengths_s: np.ndarray, horizon_s: float) -> dict[str, float]:
         "std_s": float(lengths_s.std()),
         "min_s": float(lengths_s.min()),
         "max_s": float(lengths_s.max()),
-        "success": float(np.mean(lengths_s >= horizon_s - 1e-9)),
+        "success": float(np.mean(reached(lengths_s, horizon_s))),
     }
+
+
+def _write_csv(path: Path, table: list[dict[str, Any]]) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(table[0]))
+        writer.writeheader()
+        writer.writerows(table)
 
 
 def _write_outputs(
@@ -214,10 +243,7 @@ def _write_outputs(
         for ctrl, lengths in results.items()
         for i, value in enumerate(values)
     ]
-    with open(out / f"{name}.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(table[0]))
-        writer.writeheader()
-        writer.writerows(table)
+    _write_csv(out / f"{name}.csv", table)
     raw = {**meta, column: list(values), "lengths_s": {k: v.tolist() for k, v in results.items()}}
     (out / f"{name}.json").write_text(json.dumps(raw, indent=1) + "\n")
     return table
@@ -232,13 +258,18 @@ def _plot_sweep(
     title: str,
     ticks: Sequence[str] | None = None,
 ) -> None:
-    """Mean episode length with its min-max band (top) and the fraction reaching the horizon (bottom)."""
+    """Mean episode length as a line, every episode as a dot (top), and the fraction reaching the horizon
+    (bottom). Dots rather than a band: episodes mostly either fall early or reach the horizon, so a
+    min-max band spans everything and a std band crosses both bounds."""
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 5.5), sharex=True, height_ratios=(2, 1))
-    for ctrl, lengths in results.items():
+    offset = 0.018 * (x.max() - x.min() if len(x) > 1 else 1.0)  # side by side, not on top of each other
+    for j, (ctrl, lengths) in enumerate(results.items()):
         colour = COLOURS[ctrl]
-        top.fill_between(x, lengths.min(1), lengths.max(1), color=colour, alpha=0.2, lw=0)
-        top.plot(x, lengths.mean(1), "o-", color=colour, ms=4, label=f"{ctrl} (mean, min-max)")
-        success = np.mean(lengths >= horizon_s - 1e-9, axis=1)
+        dx = (j - (len(results) - 1) / 2) * offset
+        xs = np.repeat(x + dx, lengths.shape[1])
+        top.plot(xs, lengths.ravel(), "o", color=colour, ms=3.5, alpha=0.3, mec="none")
+        top.plot(x, lengths.mean(1), "o-", color=colour, ms=4, label=f"{ctrl} (mean; dots: episodes)")
+        success = np.mean(reached(lengths, horizon_s), axis=1)
         bottom.plot(x, success, "o-", color=colour, ms=4, label=ctrl)
     top.axhline(horizon_s, color="k", ls="--", lw=0.8)
     top.set_ylim(0, horizon_s * 1.05)
@@ -316,9 +347,10 @@ def frequency_experiment(
     holds: Sequence[int] = HOLDS,
 ) -> list[dict[str, Any]]:
     """Episode length against the control rate (paper Fig. 5): the policy decides every k-th control
-    step of its own rate (and holds its target between), k = `holds`; the LQR likewise."""
+    step of its own rate (and holds its target between), k = `holds`; the LQR likewise. `policy_xk`
+    (see RATE_CONTROLLERS) separates the rate from the action's units."""
     conditions = Conditions.grid(len(holds), evaluator.env.params.drop_height, holds=holds)
-    results = _sweep(evaluator, policy, conditions, CONTROLLERS, episodes, seed)
+    results = _sweep(evaluator, policy, conditions, RATE_CONTROLLERS, episodes, seed)
     hz = evaluator.env.params.control_frequency_hz / np.asarray(holds, float)
     meta = {**_meta(evaluator, "frequency", episodes, seed), "holds": list(holds)}
     table = _write_outputs(out, "frequency", "control_hz", [round(float(f), 3) for f in hz], results, meta)
@@ -379,7 +411,7 @@ def breaking_points(table: list[dict[str, Any]], column: str) -> dict[str, dict[
 
 
 def long_experiment(
-    evaluator: Evaluator, policy: LinearPolicy, out: Path, episodes: int = 3, seed: int = 0
+    evaluator: Evaluator, policy: LinearPolicy, out: Path, episodes: int = 4, seed: int = 0
 ) -> list[dict[str, Any]]:
     """The policy for the environment's whole horizon (10 minutes on the CLI's default), traced every
     LONG_RECORD_S: does it stay up, and what state does it settle into?"""
@@ -403,7 +435,7 @@ def long_experiment(
             {
                 "episode": e,
                 "length_s": float(lengths[e]),
-                "stays_up": bool(lengths[e] >= evaluator.horizon_s - 1e-9),
+                "stays_up": bool(reached(lengths[e], evaluator.horizon_s)),
                 "max_leg_tilt_deg": float(leg[alive[e]].max()),
                 "max_frame_tilt_deg": float(frame[alive[e]].max()),
                 "final_leg_tilt_deg_mean": float(leg[keep].mean()) if keep.any() else math.nan,
@@ -411,10 +443,7 @@ def long_experiment(
                 "final_rest_lengths_m": " ".join(f"{x:.5f}" for x in obs[alive[e]][-1, :8]),
             }
         )
-    with open(out / "long.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(table[0]))
-        writer.writeheader()
-        writer.writerows(table)
+    _write_csv(out / "long.csv", table)
     meta = {
         **_meta(evaluator, "long", episodes, seed),
         "record_every_s": float(t[1] - t[0]),
@@ -430,12 +459,25 @@ def long_experiment(
 def _plot_long(
     path: Path, t: np.ndarray, records: dict[str, np.ndarray], alive: np.ndarray, evaluator: Evaluator
 ) -> None:
+    """Tilts (log scale: a settled stance is at thousandths of a degree) and rest lengths over time. The
+    rest lengths are shown as the mean of the bottom (c0-c3) and of the top (c4-c7) cables, which move
+    together when the stance is symmetric, so slow drifts of the whole structure stand out."""
     p = evaluator.env.params
     minutes = t / 60.0
     fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
     for e in range(alive.shape[0]):
+        colour = f"C{e}"
         for ax, key in zip(axes[:2], ("leg_tilt_deg", "frame_tilt_deg"), strict=True):
-            ax.plot(minutes, np.where(alive[e], records[key][e], np.nan), lw=0.6, label=f"episode {e}")
+            ax.plot(
+                minutes,
+                np.where(alive[e], records[key][e], np.nan),
+                lw=0.6,
+                color=colour,
+                label=f"episode {e}",
+            )
+        rest = np.where(alive[e][:, None], records["act"][e], np.nan) * 100
+        axes[2].plot(minutes, rest[:, :4].mean(1), lw=0.8, color=colour)
+        axes[2].plot(minutes, rest[:, 4:].mean(1), lw=0.8, color=colour, ls="--")
     axes[0].axhline(p.leg_tilt_limit_deg, color="k", ls="--", lw=0.8)
     axes[1].axhline(p.frame_tilt_limit_deg, color="k", ls="--", lw=0.8)
     axes[0].set_ylabel("leg tilt (deg)")
@@ -443,12 +485,8 @@ def _plot_long(
     axes[0].set_yscale("log")
     axes[1].set_yscale("log")
     axes[0].legend(fontsize=7, loc="upper right")
-    rest = np.where(alive[0][:, None], records["obs"][0][:, :8], np.nan)
-    for c in range(8):
-        axes[2].plot(minutes, rest[:, c] * 100, lw=0.8, label=f"c{c}")
-    axes[2].set_ylabel("rest length, episode 0 (cm)")
+    axes[2].set_ylabel("mean rest length (cm)\nbottom solid, top dashed")
     axes[2].set_xlabel("time (min)")
-    axes[2].legend(fontsize=6, ncol=4, loc="upper right")
     axes[0].set_title(f"{evaluator.horizon_s / 60:g} simulated minutes of the policy")
     for ax in axes:
         ax.grid(alpha=0.3)
@@ -483,8 +521,6 @@ def frames_experiment(
 ) -> list[dict[str, Any]]:
     """One seeded drop of the policy (paper Fig. 3): qpos and rest lengths recorded in the jitted
     rollout at 1 / FRAMES_RECORD_S frames per second, then rendered natively."""
-    from hopper_mjx.render import render_frames
-
     env = evaluator.env
     every = max(1, round(FRAMES_RECORD_S / (env.action_repeat * env.dt)))
     seconds = min(FRAMES_SECONDS, evaluator.horizon_s)
@@ -499,32 +535,37 @@ def frames_experiment(
 
     out.mkdir(parents=True, exist_ok=True)
     picks = strip_indices(t, gaps, float(lengths[0]))
-    fig, axes = plt.subplots(1, len(picks), figsize=(2.2 * len(picks), 2.2))
-    for ax, i in zip(np.atleast_1d(axes), picks, strict=True):
-        ax.imshow(images[i])
-        ax.set_title(f"t = {t[i]:.2f} s\nfoot {gaps[i] * 100:.1f} cm up", fontsize=8)
+    cols = min(len(picks), 4)
+    rows = -(-len(picks) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.3 * rows), squeeze=False)
+    for ax in axes.ravel():
         ax.axis("off")
-    fig.suptitle(
-        f"drop from {env.params.drop_height:g} m (seed {seed}); episode {lengths[0]:.2f} s", fontsize=9
-    )
+    for ax, i in zip(axes.ravel(), picks, strict=False):
+        ax.imshow(images[i])
+        # Below 1 mm the cap is in contact (soft contacts let it sink a little at impact).
+        where = "foot on the floor" if gaps[i] <= 1e-3 else f"foot {gaps[i] * 100:.1f} cm up"
+        ax.set_title(f"t = {t[i]:.2f} s, {where}", fontsize=8)
+    window = count * every * env.action_repeat * env.dt
+    if reached(lengths[0], evaluator.horizon_s):
+        fate = f"reached the {evaluator.horizon_s:g} s horizon"
+    elif lengths[0] < window - 1e-9:
+        fate = f"fell at {lengths[0]:.2f} s"
+    else:
+        fate = f"upright for the {window:g} s shown"
+    fig.suptitle(f"the policy, dropped from {env.params.drop_height:g} m (seed {seed}): {fate}", fontsize=9)
     fig.tight_layout()
     fig.savefig(out / "frames.png", dpi=120)
     plt.close(fig)
     _write_gif(out / "frames.gif", images, t)
 
+    tilts = ("leg_tilt_deg", "frame_tilt_deg")
     table = [
-        {"frame": int(i), "t_s": float(t[i]), "foot_gap_m": float(gaps[i]), **_tilts(records, i)}
+        {"frame": int(i), "t_s": float(t[i]), "foot_gap_m": float(gaps[i])}
+        | {k: float(records[k][0][i]) for k in tilts}
         for i in picks
     ]
-    with open(out / "frames.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(table[0]))
-        writer.writeheader()
-        writer.writerows(table)
+    _write_csv(out / "frames.csv", table)
     return table
-
-
-def _tilts(records: dict[str, np.ndarray], i: int) -> dict[str, float]:
-    return {k: float(records[k][0][i]) for k in ("leg_tilt_deg", "frame_tilt_deg")}
 
 
 def _write_gif(path: Path, images: list[np.ndarray], t: np.ndarray) -> None:

@@ -2,6 +2,7 @@
 
 Shared by ARS training (2N perturbed policies per iteration) and evaluation (one policy, many seeded
 starts): both are "a batch of (policy parameters, start seed, drop height) rows, simulated together".
+`record` runs the same batches while keeping a reduced-rate trace of each episode.
 """
 
 from __future__ import annotations

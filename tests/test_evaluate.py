@@ -66,7 +66,7 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
     ("name", "column", "values", "controllers"),
     [
         ("heights", "height_m", HEIGHTS, ev.CONTROLLERS),
-        ("frequency", "control_hz", (1000.0, 500.0), ev.CONTROLLERS),
+        ("frequency", "control_hz", (1000.0, 500.0), ev.RATE_CONTROLLERS),
         ("perturbation", "scale", SCALES, ("policy", "lqr")),
     ],
 )
@@ -102,6 +102,7 @@ def test_hold_one_equals_plain_evaluation(evaluator: ev.Evaluator, outputs) -> N
         _policy(), jax.random.PRNGKey(SEED), jnp.full(EPISODES, evaluator.env.params.drop_height)
     )
     np.testing.assert_array_equal(raw["lengths_s"]["policy"][0], np.asarray(plain) * evaluator.env.dt)
+    assert raw["lengths_s"]["policy_xk"][0] == raw["lengths_s"]["policy"][0]  # k = 1 scales nothing
 
 
 def test_hold_equals_an_environment_at_the_lower_rate(evaluator: ev.Evaluator, outputs) -> None:
@@ -130,7 +131,10 @@ def test_perturbation_scale_scales_the_seeded_start(evaluator: ev.Evaluator) -> 
     np.testing.assert_array_equal(zero.data.qpos[3:7], [1.0, 0.0, 0.0, 0.0])
     rate = [np.linalg.norm(s.data.qvel[3:6]) for s in (default, four)]  # body axes: the norm is the rate
     assert rate[1] == pytest.approx(4.0 * rate[0], rel=1e-5)
-    tilt = [float(env.tilts(s.data)[0]) for s in (default, four)]
+    # From the quaternion in float64: arccos of a float32 cosine cannot resolve a milliradian.
+    tilt = [
+        2.0 * np.arcsin(np.linalg.norm(np.asarray(s.data.qpos[4:6], np.float64))) for s in (default, four)
+    ]
     assert tilt[1] == pytest.approx(4.0 * tilt[0], rel=1e-4)
 
 
@@ -158,7 +162,7 @@ def test_frames_show_the_drop_to_the_landing(outputs) -> None:
     out, tables = outputs
     rows = tables["frames"]
     times = [r["t_s"] for r in rows]
-    assert times[0] == 0.0 and times == sorted(times) and len(rows) >= 5
+    assert times[0] == 0.0 and times == sorted(times) and len(rows) >= 4
     assert rows[0]["foot_gap_m"] == pytest.approx(1.0, abs=1e-3)
     assert min(r["foot_gap_m"] for r in rows) < 1e-3  # a frame at or after touchdown
     assert (out / "frames.png").stat().st_size > 10_000
