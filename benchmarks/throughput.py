@@ -1,22 +1,33 @@
 """Simulated 1 ms steps per second of the hopper: MJX on 1 and 2 CPU devices against native MuJoCo.
 
 Prints one markdown table, measured in one run on one model (`assets/hopper.xml`, optionally changed by
-`--opt`, the same change for MJX and native). Every trajectory starts from the environment's seeded drop
-(`HopperEnv.reset`: the "drop" keyframe, 1 m up, tilted by up to 1 deg and turning at up to 0.05 rad/s,
-one seed per batch element) and runs `--steps` steps with the motors still, so it spans the fall, the
-touchdown at about 450 steps and the rebound, where most seeded starts tip over.
+`--opt`, the same change for MJX and native). Every trajectory is the "drop" keyframe's symmetric 1 m
+drop (`HopperEnv.reset` with the start perturbation off) for `--steps` steps with the motors still: the
+fall, the touchdown at about 450 steps, the rebound and the stance. Seeded, tilted starts would tip over
+by about 0.6 s and spend the rest of the rollout tumbling on the frame's corners, which training never
+simulates (those episodes end at 20 deg); the symmetric drop stays upright for 2 s, so no episode ends
+here and the mjx.step and env.step rows integrate the same trajectories.
 
 Rows:
   mjx.step   `jit(vmap(scan(mjx.step)))` on `env.model`, constant ctrl: the physics alone.
   env.step   the same scan over `env.step` with a zero action: adds observation, termination check and
              the freeze of finished episodes, i.e. what training pays.
   native     `mujoco.rollout` (C, float64) from the same starts, open loop, 1 or 2 threads.
-Each MJX device count runs in its own subprocess because JAX fixes the number of CPU devices when its
-backend starts; 2 devices split the batch across both cores through a sharded `jit`.
-Each number is the median of `--repeats` timed calls after one untimed warm-up call; `CPU s/step` comes
-from process CPU time, which other jobs on a shared machine do not inflate the way they do wall time.
+Each MJX device count runs in its own subprocess, pinned to that many cores, because JAX fixes the number
+of CPU devices (and the size of its thread pool) when its backend starts; 2 devices split the batch
+across both cores through a sharded `jit`.
+Each rate is the median (and min-max) of `--repeats` timed calls after one untimed warm-up call.
+`CPU us/step` is process CPU time, summed over cores, per simulated step: other jobs on a shared machine
+inflate it much less than they do wall time, so it is the column to compare across runs.
 
-Usage: python benchmarks/throughput.py [--quick] [--batches 32 128 512] [--opt iterations=2 ...]
+The full run (about 4 minutes on an idle 2-core machine, most of it XLA compiling one executable per
+row) times mjx.step at 3 batch sizes and env.step at one, whose overhead hardly depends on the batch;
+`--quick` (about a minute) keeps batch 128 on 2 devices only.
+
+XLA_FLAGS set in the environment reach the MJX workers unchanged, so XLA:CPU options can be compared too.
+
+Usage: python benchmarks/throughput.py [--quick] [--batches 32 128 512] [--env-batches 128]
+                                       [--devices 1 2] [--opt iterations=2 ...]
 """
 
 from __future__ import annotations
@@ -43,8 +54,9 @@ from hopper_mjx.env import EnvParams, HopperEnv, State
 with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
-FULL_BATCHES = (32, 128, 512)
-QUICK_BATCHES = (128,)
+PHYSICS_BATCHES = (32, 128, 512)
+ENV_BATCHES = (128,)
+QUICK = {"batches": [128], "env_batches": [128], "devices": [2]}
 NATIVE_BATCH = 256
 ENUM_OPTIONS = {"cone": mujoco.mjtCone, "jacobian": mujoco.mjtJacobian, "solver": mujoco.mjtSolver}
 
@@ -68,14 +80,8 @@ def apply_options(model: mujoco.MjModel, options: list[str]) -> mujoco.MjModel:
 
 
 def make_env(options: list[str]) -> HopperEnv:
-    """The default task on the (optionally changed) model, with tilt limits no rollout here reaches.
-
-    With the default limits most seeded drops end in the rebound, and a finished episode is frozen:
-    its solver then restarts from a perfect warm start every step and gets cheaper. Opened limits keep
-    every episode running, so the env.step rows integrate the same trajectories as the mjx.step rows
-    and the difference between them is the environment's own cost.
-    """
-    env = HopperEnv(EnvParams(leg_tilt_limit_deg=89.0, frame_tilt_limit_deg=89.0))
+    """The task with the symmetric drop as its start, on the (optionally changed) model."""
+    env = HopperEnv(EnvParams(start_tilt_deg=0.0, start_ang_vel=0.0))
     if options:
         env.mj_model = apply_options(env.mj_model, options)
         env.model = mjx.put_model(env.mj_model)
@@ -83,7 +89,7 @@ def make_env(options: list[str]) -> HopperEnv:
 
 
 def starts(env: HopperEnv, batch: int) -> State:
-    """`batch` seeded drops, the same seeds in every process and for every engine."""
+    """`batch` copies of the start, made by the environment's own (batched) reset."""
     return jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), batch))
 
 
@@ -116,8 +122,19 @@ def row(
     }
 
 
-def worker(devices: int, batches: list[int], steps: int, repeats: int, options: list[str]) -> None:
-    """Time MJX on `devices` CPU devices; one JSON line per (function, batch) on stdout."""
+def worker(
+    devices: int, batches: list[int], env_batches: list[int], steps: int, repeats: int, options: list[str]
+) -> None:
+    """Time MJX on `devices` CPU devices; one JSON line per (function, batch) on stdout.
+
+    The process is pinned to `devices` cores before JAX starts: XLA sizes its thread pool from the cores
+    it may use, and unpinned, a 1-device run also keeps the second core busy stealing work, which is
+    both not a 1-core measurement and slower.
+    """
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) < devices:
+        raise RuntimeError(f"{devices} devices need {devices} cores; this process may use {len(allowed)}")
+    os.sched_setaffinity(0, allowed[:devices])
     jax.config.update("jax_num_cpu_devices", devices)
     if jax.device_count() != devices:
         raise RuntimeError(f"asked for {devices} CPU devices, JAX has {jax.device_count()}")
@@ -132,20 +149,21 @@ def worker(devices: int, batches: list[int], steps: int, repeats: int, options: 
     def task(state: State) -> State:
         return jax.lax.scan(lambda s, _: (env.step(s, action), None), state, None, length=steps)[0]
 
-    for batch in batches:
+    runs = [("mjx.step", physics, b) for b in batches] + [("env.step", task, b) for b in env_batches]
+    for what, fn, batch in runs:
         if batch % devices:
             raise ValueError(f"batch {batch} does not split over {devices} devices")
         state = jax.device_put(starts(env, batch), shard)
-        for what, fn, arg in (("mjx.step", physics, state.data), ("env.step", task, state)):
-            began = time.perf_counter()
-            compiled = jax.jit(jax.vmap(fn), in_shardings=shard, out_shardings=shard).lower(arg).compile()
-            compile_s = time.perf_counter() - began
-            walls, cpus = timed(lambda c=compiled, a=arg: jax.block_until_ready(c(a)), repeats)
-            print(json.dumps(row(what, devices, batch, steps, walls, cpus, compile_s=compile_s)), flush=True)
+        arg = state.data if fn is physics else state
+        began = time.perf_counter()
+        compiled = jax.jit(jax.vmap(fn), in_shardings=shard, out_shardings=shard).lower(arg).compile()
+        compile_s = time.perf_counter() - began
+        walls, cpus = timed(lambda c=compiled, a=arg: jax.block_until_ready(c(a)), repeats)
+        print(json.dumps(row(what, devices, batch, steps, walls, cpus, compile_s=compile_s)), flush=True)
 
 
 def native(threads: int, batch: int, steps: int, repeats: int, options: list[str]) -> dict:
-    """Time `mujoco.rollout` from the MJX rows' seeded starts, with a persistent pool of `threads`."""
+    """Time `mujoco.rollout` from the MJX rows' start, with a persistent pool of `threads`."""
     env = make_env(options)
     model = env.mj_model
     data = starts(env, batch).data
@@ -187,8 +205,9 @@ def table(rows: list[dict], steps: int, options: list[str]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help=f"batch {QUICK_BATCHES} only (about a minute)")
-    parser.add_argument("--batches", type=int, nargs="+", help=f"MJX batch sizes (default {FULL_BATCHES})")
+    parser.add_argument("--quick", action="store_true", help=f"shorthand for {QUICK} (about a minute)")
+    parser.add_argument("--batches", type=int, nargs="+", default=list(PHYSICS_BATCHES), help="mjx.step")
+    parser.add_argument("--env-batches", type=int, nargs="+", default=list(ENV_BATCHES), help="env.step")
     parser.add_argument("--native-batch", type=int, default=NATIVE_BATCH)
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=3)
@@ -196,21 +215,23 @@ def main() -> None:
     parser.add_argument("--opt", nargs="*", default=[], metavar="FIELD=VALUE", help="MjOption changes")
     parser.add_argument("--worker", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    batches = args.batches or list(QUICK_BATCHES if args.quick else FULL_BATCHES)
+    if args.quick:
+        vars(args).update(QUICK)
     if args.repeats < 3:
         parser.error("--repeats must be at least 3 (the table reports medians)")
     if args.worker:
-        worker(args.worker, batches, args.steps, args.repeats, args.opt)
+        worker(args.worker, args.batches, args.env_batches, args.steps, args.repeats, args.opt)
         return
 
     began = time.perf_counter()
     rows = []
     for devices in args.devices:
-        command = [sys.executable, __file__, "--worker", str(devices), "--batches", *map(str, batches)]
-        command += ["--steps", str(args.steps), "--repeats", str(args.repeats), "--opt", *args.opt]
-        out = subprocess.run(command, check=True, stdout=subprocess.PIPE, text=True, env=os.environ).stdout
+        command = [sys.executable, __file__, "--worker", str(devices), "--steps", str(args.steps)]
+        command += ["--batches", *map(str, args.batches), "--env-batches", *map(str, args.env_batches)]
+        command += ["--repeats", str(args.repeats), "--opt", *args.opt]
+        out = subprocess.run(command, check=True, stdout=subprocess.PIPE, text=True).stdout
         rows += [json.loads(line) for line in out.splitlines() if line.startswith("{")]
-    for threads in sorted(set(args.devices)):
+    for threads in (1, 2):
         rows.append(native(threads, args.native_batch, args.steps, args.repeats, args.opt))
     print(table(rows, args.steps, args.opt))
     print(f"\n(measured in {time.perf_counter() - began:.0f} s)")
