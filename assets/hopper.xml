@@ -32,7 +32,8 @@
     <!-- Node caps: the only geoms that collide, and only with the floor (contype 1 against the
          floor's conaffinity 1; nodes have conaffinity 0, so node-node pairs are never generated).
          Massless: the rods carry the masses. Ground friction 0.5 (NTRT ground box). A stiff contact
-         (time constant 4 ms, 4 steps) keeps the 38 kg landing from sinking into the floor. -->
+         (time constant 4 ms, 4 steps) limits, but does not prevent, sinking: at a 1 m touchdown the foot
+         goes 19 mm and the frame corners 13 mm into the floor (measured; a converged solver agrees). -->
     <default class="node">
       <geom type="sphere" size="0.002" mass="0" contype="1" conaffinity="0" condim="3"
             friction="0.5" solref="0.004 1" rgba="0.2 0.2 0.2 1"/>

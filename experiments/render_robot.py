@@ -95,7 +95,7 @@ def main() -> None:
     titles = (
         "standing (foot on the floor)",
         f"falling: foot {gaps[1]:.2f} m up, {FALL_TILT_DEG:g} deg tilt",
-        f"{AFTER_TOUCHDOWN_STEPS} ms after touchdown (slack cables faded)",
+        f"{AFTER_TOUCHDOWN_STEPS * model.opt.timestep * 1e3:g} ms after touchdown (slack cables faded)",
     )
     fig, axes = plt.subplots(1, len(panels), figsize=(len(panels) * PANEL / 100, PANEL / 100 + 0.35), dpi=100)
     for ax, image, title in zip(axes, panels, titles, strict=True):
