@@ -175,7 +175,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     for name in experiments:
         default_horizon = ev.LONG_HORIZON_STEPS if name == "long" else env_params.horizon_steps
         horizon = args.horizon_steps or default_horizon
-        evaluator = ev.build_evaluator(dataclasses.replace(env_params, horizon_steps=horizon))
+        evaluator = ev.build_evaluator(dataclasses.replace(env_params, horizon_steps=horizon), args.engine)
         t0 = time.perf_counter()
         if name == "frames":
             table = ev.frames_experiment(evaluator, policy, out, seed=args.seed)
@@ -189,7 +189,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
             }[name]
             table = run(evaluator, policy, out, episodes=args.episodes or 10, seed=args.seed)
         print(
-            f"{name}: {time.perf_counter() - t0:.0f} s, horizon {evaluator.horizon_s:g} s, outputs in {out}"
+            f"{name} ({args.engine}): {time.perf_counter() - t0:.0f} s, horizon {evaluator.horizon_s:g} s, "
+            f"outputs in {out}"
         )
         _print_table(table)
         if name in ("heights", "perturbation"):
@@ -199,6 +200,18 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
                     f"  {ctrl}: all reach the horizon up to {column} {point['last_all_success']}, "
                     f"fewer than half from {point['first_below_half']}"
                 )
+
+
+def _cmd_export(args: argparse.Namespace) -> None:
+    run = Path(args.run)
+    if not (run / "config.json").exists():
+        raise UsageError(f"{run}: holds no run (no config.json)")
+    cfg = config_lib.load(run / "config.json")
+    _start_jax(dataclasses.replace(cfg, distributed=False))
+    from hopper_mjx.train import export_run
+
+    step = export_run(run)
+    print(f"wrote {run / 'policy_final.npz'} and {run / 'policy_best.npz'} from checkpoint {step}")
 
 
 def _cmd_sweep(args: argparse.Namespace) -> None:
@@ -238,6 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("runs", nargs="+", help="run folders")
     p.add_argument("--out", help="PNG path (default: RUN/learning_curve.png)")
     p.set_defaults(func=_cmd_plot)
+    p = sub.add_parser("export", help="write a run's policy files from its newest checkpoint")
+    p.add_argument("run", help="run folder")
+    p.set_defaults(func=_cmd_export)
     p = sub.add_parser("sweep", help="train every combination of a sweep file (skips finished runs)")
     p.add_argument("sweep", help="sweep JSON file (see experiments/sweeps)")
     p.add_argument("--out", required=True, help="folder for the runs and the summary")
@@ -256,6 +272,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--episodes", type=int, help="seeded episodes per condition (default 10; long: 4; frames: 1)"
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes' starts")
+    p.add_argument(
+        "--engine",
+        choices=("mjx", "native"),
+        default="mjx",
+        help="mjx (float32, batched) or native MuJoCo C (float64, one episode per core)",
+    )
     p.add_argument(
         "--horizon-steps",
         type=int,

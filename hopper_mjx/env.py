@@ -8,11 +8,21 @@ termination and the seeded start.
 
 Observation (44 numbers, float32, in this order):
   [0:8]   cable rest lengths l0 of c0..c7 (m)
-  [8:26]  positions of nodes n0..n5 relative to the frame's centre of mass, world axes (m), xyz per node
-  [26:44] velocities of nodes n0..n5, world frame (m/s), xyz per node
-Action (8 numbers, m): the change of each cable's target rest length for this control step. As in the
-authors' code, target = current rest length + action, the action clipped to +-`action_limit`, the target
-clamped to the rest-length range; the motor then moves the rest length toward the target at its speed.
+  [8:26]  positions of nodes n0..n5 relative to the frame's centre of mass (m), xyz per node
+  [26:44] velocities of nodes n0..n5 (m/s), xyz per node
+The vectors are expressed in the axes named by `EnvParams.observation_frame`: "heading" (the default)
+turns them by minus the frame's yaw about the vertical, "world" leaves them in world axes. Nothing
+resists the frame's yaw, so in world axes a slow turn reads as a growing tilt pattern; in the heading
+axes the observation, like the physics, does not change when the whole robot turns.
+
+Action (8 numbers, m), by `EnvParams.action_meaning`:
+  "target" (the default): each cable's target rest length, as an offset from its starting rest length;
+      target = start + action, clamped to the rest-length range.
+  "change": the change of each target for this control step, as in the authors' code: target = current
+      rest length + action, the action clipped to +-`action_limit`, then clamped to the range.
+Either way the motor then moves the rest length toward the target at its speed, and a target held for
+k control steps (a slower controller) keeps its meaning only with "target": a held "change" is reached
+in the first step and then stops the motor.
 """
 
 from __future__ import annotations
@@ -23,6 +33,7 @@ import functools
 import io
 import math
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +45,8 @@ with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
 MODEL_PATH = Path(__file__).resolve().parent.parent / "assets" / "hopper.xml"
+OBSERVATION_FRAMES = ("heading", "world")
+ACTION_MEANINGS = ("target", "change")
 NODE_SITES = ("n0", "n1", "n2", "n3", "n4", "n5")
 CABLES = ("c0", "c1", "c2", "c3", "c4", "c5", "c6", "c7")
 OBS_SIZE = len(CABLES) + 6 * len(NODE_SITES)
@@ -51,6 +64,8 @@ class EnvParams:
     `rest_length_max` overrides the MJCF's upper rest-length limit (None keeps the MJCF value).
     `max_speed` (m/s and rad/s, any body coordinate): a state moving faster has blown up numerically (a
     1 m drop lands at 4.4 m/s); like a non-finite state or action, it ends the episode flagged `diverged`.
+    `observation_frame` and `action_meaning`: see the module docstring (OBSERVATION_FRAMES,
+    ACTION_MEANINGS); `action_limit` bounds a "change" action only.
     """
 
     drop_height: float = 1.0
@@ -63,6 +78,8 @@ class EnvParams:
     action_limit: float = 0.02
     rest_length_max: float | None = None
     max_speed: float = 100.0
+    observation_frame: str = "heading"
+    action_meaning: str = "target"
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad field; reads the MJCF (natively, without starting
@@ -82,6 +99,9 @@ class EnvParams:
         for name, ok in checks.items():
             if not (ok and math.isfinite(float(getattr(self, name) or 0.0))):
                 raise ValueError(f"{name}: value {getattr(self, name)!r} is out of range")
+        for name, options in (("observation_frame", OBSERVATION_FRAMES), ("action_meaning", ACTION_MEANINGS)):
+            if getattr(self, name) not in options:
+                raise ValueError(f"{name}: {getattr(self, name)!r} is not one of {', '.join(options)}")
         self.control_period()
         landing = math.sqrt(2.0 * _model_constants(self.rest_length_max)[1] * self.drop_height)
         if max(landing, self.start_ang_vel) >= self.max_speed:
@@ -149,10 +169,10 @@ def load_model(rest_length_max: float | None = None) -> mujoco.MjModel:
     return model
 
 
-def quat_to_mat(quat: jax.Array) -> jax.Array:
-    """Rotation matrix of a unit quaternion (w, x, y, z)."""
+def quat_to_mat(quat: jax.Array, xp: Any = jnp) -> jax.Array:
+    """Rotation matrix of a unit quaternion (w, x, y, z); `xp` is jax.numpy or numpy."""
     w, x, y, z = quat
-    return jnp.array(
+    return xp.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
             [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
@@ -161,8 +181,11 @@ def quat_to_mat(quat: jax.Array) -> jax.Array:
     )
 
 
-class HopperEnv:
-    """Batchable hopper task on MJX. Construct once; `reset` and `step` are pure and jittable."""
+class HopperTask:
+    """The task's definition on the native model: observation, termination and the action's meaning,
+    as functions of (qpos, qvel, act) written once for jax.numpy and numpy (`xp`), so that the MJX
+    environment and the native float64 engine (`hopper_mjx.native`) compute the same quantities.
+    Starts no JAX backend."""
 
     def __init__(self, params: EnvParams = EnvParams()):
         params.validate()
@@ -171,30 +194,24 @@ class HopperEnv:
         m = self.mj_model
         self.dt = float(m.opt.timestep)
         self.action_repeat = control_period_steps(params.control_frequency_hz, self.dt)
-        # On this process's own device: in a multi-process run jax.devices()[0] may belong to another.
-        device = jax.local_devices()[0]
-        self.model = mjx.put_model(m, device=device)
-
         key = m.key("drop")
-        self._qpos0 = jnp.asarray(key.qpos, dtype=jnp.float32)
-        self._act0 = jnp.asarray(key.act, dtype=jnp.float32)
+        self.qpos0, self.act0 = key.qpos.copy(), key.act.copy()
         self._frame = m.body("frame").id
         self._leg = m.body("leg").id
-        self._frame_qadr = int(m.jnt_qposadr[m.body_jntadr[self._frame]])
-        self._leg_qadr = int(m.jnt_qposadr[m.body_jntadr[self._leg]])
+        self.frame_qadr = int(m.jnt_qposadr[m.body_jntadr[self._frame]])
+        self.leg_qadr = int(m.jnt_qposadr[m.body_jntadr[self._leg]])
         self._frame_vadr = int(m.jnt_dofadr[m.body_jntadr[self._frame]])
         self._leg_vadr = int(m.jnt_dofadr[m.body_jntadr[self._leg]])
         sites = [m.site(name) for name in NODE_SITES]
-        self._node_on_leg = jnp.array([int(s.bodyid[0]) == self._leg for s in sites])
-        self._node_local = jnp.asarray(np.stack([s.pos for s in sites]), dtype=jnp.float32)
-        self._frame_ipos = jnp.asarray(m.body_ipos[self._frame], dtype=jnp.float32)
-        self._rest_range = jnp.asarray(m.actuator_actrange, dtype=jnp.float32)
+        self._node_on_leg = np.array([int(s.bodyid[0]) == self._leg for s in sites])
+        self._node_local = np.stack([s.pos for s in sites])
+        self._frame_ipos = m.body_ipos[self._frame].copy()
+        self.rest_range = m.actuator_actrange.copy()
         foot = m.site("n4")
-        foot_gap0 = key.qpos[self._leg_qadr + 2] + foot.pos[2] - m.geom("n4").size[0]
-        self._centre_offset = float(key.qpos[self._leg_qadr + 2] - foot_gap0)
+        foot_gap0 = key.qpos[self.leg_qadr + 2] + foot.pos[2] - m.geom("n4").size[0]
+        self._centre_offset = float(key.qpos[self.leg_qadr + 2] - foot_gap0)
         self._cos_leg_limit = math.cos(math.radians(params.leg_tilt_limit_deg))
         self._sin_frame_limit = math.sin(math.radians(params.frame_tilt_limit_deg))
-        self._data0 = mjx.make_data(self.model, device=device)
 
     @property
     def observation_size(self) -> int:
@@ -204,26 +221,137 @@ class HopperEnv:
     def action_size(self) -> int:
         return ACTION_SIZE
 
-    def _bodies(self, qpos: jax.Array, qvel: jax.Array):
+    def interface(self) -> dict[str, Any]:
+        """What another simulator needs to run a policy of this task, in words and numbers: the
+        observation's order, units and axes, the action's meaning and limits, and the control rate.
+        Stored in every policy file (`hopper_mjx.policy`)."""
+        p, m = self.params, self.mj_model
+        axes = (
+            "heading axes: world axes turned by minus the frame's yaw (atan2 of the frame x axis's world "
+            "y and x components) about the vertical"
+            if p.observation_frame == "heading"
+            else "world axes"
+        )
+        names = [f"rest_length_{c}" for c in CABLES]
+        names += [f"{kind}_{n}_{a}" for kind in ("position", "velocity") for n in NODE_SITES for a in "xyz"]
+        if p.action_meaning == "target":
+            meaning = (
+                "target rest length of each cable = reference_rest_length_m + action, clamped to the range"
+            )
+        else:
+            meaning = (
+                "change of each cable's target rest length this control step: target = current rest "
+                "length + clip(action, -change_limit_m, +change_limit_m), clamped to the range"
+            )
+        cables = {}
+        for name in CABLES:
+            adr = int(m.tendon_adr[m.tendon(name).id])
+            cables[name] = [m.site(int(m.wrap_objid[adr + j])).name for j in range(2)]
+        return {
+            "observation": {
+                "order": names,
+                "units": "m, m/s",
+                "positions": "node positions minus the frame's centre of mass, " + axes,
+                "velocities": "node velocities in the world frame, expressed in the " + axes,
+                "frame": p.observation_frame,
+                "nodes": "n0..n3 frame corners at local (+x+y), (-x+y), (-x-y), (+x-y); n4 foot; n5 leg top",
+            },
+            "action": {
+                "meaning": p.action_meaning,
+                "description": meaning + "; the motor moves the rest length toward the target at up to "
+                "motor_speed_m_per_s; between decisions the target is held",
+                "cables": cables,
+                "reference_rest_length_m": self.act0.tolist(),
+                "rest_length_range_m": self.rest_range[0].tolist(),
+                "change_limit_m": p.action_limit,
+                "motor_speed_m_per_s": float(m.actuator_ctrlrange[0, 1]),
+            },
+            "control_frequency_hz": p.control_frequency_hz,
+            "timestep_s": self.dt,
+            "policy": "action = action_scale * weights @ ((observation - mean) / std)",
+            "model": "assets/hopper.xml",
+        }
+
+    def _bodies(self, qpos: jax.Array, qvel: jax.Array, xp: Any = jnp):
         """(origin, rotation, linear velocity, angular velocity world) of frame and leg, from qpos/qvel.
 
         Computed from the state itself rather than from `mjx.Data.xpos`, which after `mjx.step` still
         holds the kinematics of the step's start.
         """
         out = []
-        for qadr, vadr in ((self._frame_qadr, self._frame_vadr), (self._leg_qadr, self._leg_vadr)):
-            rot = quat_to_mat(qpos[qadr + 3 : qadr + 7])
+        for qadr, vadr in ((self.frame_qadr, self._frame_vadr), (self.leg_qadr, self._leg_vadr)):
+            rot = quat_to_mat(qpos[qadr + 3 : qadr + 7], xp)
             out.append((qpos[qadr : qadr + 3], rot, qvel[vadr : vadr + 3], rot @ qvel[vadr + 3 : vadr + 6]))
         return out
 
-    def observe(self, data: mjx.Data) -> jax.Array:
-        (fp, fr, fv, fw), (lp, lr, lv, lw) = self._bodies(data.qpos, data.qvel)
+    def observation(self, qpos: jax.Array, qvel: jax.Array, act: jax.Array, xp: Any = jnp) -> jax.Array:
+        """The 44 observations (module docstring) of one state."""
+        (fp, fr, fv, fw), (lp, lr, lv, lw) = self._bodies(qpos, qvel, xp)
         on_leg = self._node_on_leg[:, None]
-        offset = jnp.where(on_leg, self._node_local @ lr.T, self._node_local @ fr.T)
-        pos = jnp.where(on_leg, lp, fp) + offset
-        vel = jnp.where(on_leg, lv + jnp.cross(lw, offset), fv + jnp.cross(fw, offset))
-        com = fp + fr @ self._frame_ipos
-        return jnp.concatenate([data.act, (pos - com).ravel(), vel.ravel()])
+        offset = xp.where(on_leg, self._node_local @ lr.T, self._node_local @ fr.T)
+        pos = xp.where(on_leg, lp, fp) + offset
+        vel = xp.where(on_leg, lv + xp.cross(lw, offset), fv + xp.cross(fw, offset))
+        rel = pos - (fp + fr @ self._frame_ipos)
+        if self.params.observation_frame == "heading":
+            yaw = xp.arctan2(fr[1, 0], fr[0, 0])  # of the frame's x axis, projected on the floor
+            c, s = xp.cos(yaw), xp.sin(yaw)
+            unturn = xp.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # turns by -yaw
+            rel, vel = rel @ unturn.T, vel @ unturn.T
+        return xp.concatenate([act, rel.ravel(), vel.ravel()])
+
+    def angles(self, qpos: jax.Array, xp: Any = jnp) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """(leg tilt from vertical, largest frame-edge elevation, frame yaw), radians. The leg's tilt is
+        2 asin |(x, y)| of its quaternion rather than arccos of the float32 cosine, which cannot resolve
+        tilts below 0.03 deg, the size a settled stance reaches."""
+        leg = qpos[self.leg_qadr + 3 : self.leg_qadr + 7]
+        w, x, y, z = qpos[self.frame_qadr + 3 : self.frame_qadr + 7]
+        tilt = 2.0 * xp.arcsin(xp.minimum(xp.linalg.norm(leg[1:3]) / xp.linalg.norm(leg), 1.0))
+        edge = xp.maximum(xp.abs(2 * (x * z - w * y)), xp.abs(2 * (y * z + w * x)))
+        elevation = xp.arcsin(xp.clip(edge, 0.0, 1.0))
+        return tilt, elevation, xp.arctan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+
+    def upright(self, qpos: jax.Array, xp: Any = jnp) -> jax.Array:
+        """Within both tilt limits: the leg's axis (its rotation's zz entry, 1 - 2(x^2 + y^2)) and both
+        frame edges (the zx and zy entries), read off the quaternions directly."""
+        _, x, y, _ = qpos[self.leg_qadr + 3 : self.leg_qadr + 7]
+        w, fx, fy, fz = qpos[self.frame_qadr + 3 : self.frame_qadr + 7]
+        leg_ok = 1 - 2 * (x * x + y * y) >= self._cos_leg_limit
+        edge = xp.maximum(xp.abs(2 * (fx * fz - w * fy)), xp.abs(2 * (fy * fz + w * fx)))
+        return leg_ok & (edge <= self._sin_frame_limit)
+
+    def sane(self, qpos: jax.Array, qvel: jax.Array, xp: Any = jnp) -> jax.Array:
+        """False once the simulation has blown up (NaN compares False, so it fails too)."""
+        return xp.all(xp.isfinite(qpos)) & xp.all(xp.abs(qvel) <= self.params.max_speed)
+
+    def target(self, act: jax.Array, action: jax.Array, xp: Any = jnp) -> jax.Array:
+        """The rest-length targets an action sets from rest lengths `act` (module docstring)."""
+        if self.params.action_meaning == "change":
+            limit = self.params.action_limit
+            target = act + xp.clip(action, -limit, limit)
+        else:
+            target = self.act0 + action
+        return xp.clip(target, self.rest_range[:, 0], self.rest_range[:, 1])
+
+    def action_for_target(self, act: jax.Array, target: jax.Array) -> jax.Array:
+        """The action that sets `target` (before clamping) from rest lengths `act`: how a controller that
+        thinks in targets, or one that holds its last target between decisions, speaks this action."""
+        return target - (act if self.params.action_meaning == "change" else self.act0)
+
+
+class HopperEnv(HopperTask):
+    """Batchable hopper task on MJX. Construct once; `reset` and `step` are pure and jittable."""
+
+    def __init__(self, params: EnvParams = EnvParams()):
+        super().__init__(params)
+        # On this process's own device: in a multi-process run jax.devices()[0] may belong to another.
+        device = jax.local_devices()[0]
+        self.model = mjx.put_model(self.mj_model, device=device)
+        self._qpos0 = jnp.asarray(self.qpos0, dtype=jnp.float32)
+        self._act0 = jnp.asarray(self.act0, dtype=jnp.float32)
+        self._data0 = mjx.make_data(self.model, device=device)
+
+    def observe(self, data: mjx.Data) -> jax.Array:
+        return self.observation(data.qpos, data.qvel, data.act)
 
     def tilts(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
         """(leg tilt from vertical, largest frame-edge elevation), both in radians."""
@@ -231,16 +359,6 @@ class HopperEnv:
         leg = jnp.arccos(jnp.clip(lr[2, 2], -1.0, 1.0))
         frame = jnp.arcsin(jnp.clip(jnp.maximum(jnp.abs(fr[2, 0]), jnp.abs(fr[2, 1])), 0.0, 1.0))
         return leg, frame
-
-    def _upright(self, data: mjx.Data) -> jax.Array:
-        (_, fr, _, _), (_, lr, _, _) = self._bodies(data.qpos, data.qvel)
-        leg_ok = lr[2, 2] >= self._cos_leg_limit
-        frame_ok = jnp.maximum(jnp.abs(fr[2, 0]), jnp.abs(fr[2, 1])) <= self._sin_frame_limit
-        return leg_ok & frame_ok
-
-    def _sane(self, data: mjx.Data) -> jax.Array:
-        """False once the simulation has blown up (NaN compares False, so it fails too)."""
-        return jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.abs(data.qvel) <= self.params.max_speed)
 
     def reset(
         self,
@@ -266,7 +384,7 @@ class HopperEnv:
         omega_world = rate * jnp.array([jnp.cos(psi), jnp.sin(psi), 0.0])
         omega_local = quat_to_mat(quat).T @ omega_world
         qpos, qvel = self._qpos0, jnp.zeros(self.model.nv, dtype=jnp.float32)
-        for qadr, vadr in ((self._frame_qadr, self._frame_vadr), (self._leg_qadr, self._leg_vadr)):
+        for qadr, vadr in ((self.frame_qadr, self._frame_vadr), (self.leg_qadr, self._leg_vadr)):
             qpos = qpos.at[qadr + 2].set(jnp.asarray(height, jnp.float32) + self._centre_offset)
             qpos = qpos.at[qadr + 3 : qadr + 7].set(quat)
             qvel = qvel.at[vadr + 3 : vadr + 6].set(omega_local)
@@ -287,18 +405,16 @@ class HopperEnv:
         action = jnp.asarray(action)
         if action.shape != (ACTION_SIZE,):
             raise ValueError(f"action must have shape ({ACTION_SIZE},), got {action.shape}")
-        lo, hi = self._rest_range[:, 0], self._rest_range[:, 1]
         action_ok = jnp.all(jnp.isfinite(action))
-        limit = self.params.action_limit
-        action = jnp.clip(jnp.where(action_ok, action, 0.0), -limit, limit)
-        target = jnp.clip(state.data.act + action, lo, hi)
+        act = state.data.act
+        target = self.target(act, jnp.where(action_ok, action, self.action_for_target(act, act)))
 
         def sim_step(carry, _):
             data, alive, diverged, steps = carry
             data = mjx.step(self.model, data.replace(ctrl=(target - data.act) / self.dt))
-            sane = self._sane(data)
+            sane = self.sane(data.qpos, data.qvel)
             diverged = diverged | (alive & ~sane)
-            alive = alive & sane & self._upright(data)
+            alive = alive & sane & self.upright(data.qpos)
             steps = steps + alive.astype(jnp.int32)
             alive = alive & (steps < self.params.horizon_steps)
             return (data, alive, diverged, steps), None

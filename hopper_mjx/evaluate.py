@@ -39,7 +39,8 @@ import numpy as np
 from jax.sharding import Mesh
 
 from hopper_mjx.env import EnvParams, HopperEnv, State
-from hopper_mjx.lqr import design_lqr, free_joints
+from hopper_mjx.lqr import design_lqr
+from hopper_mjx.native import NativeEvaluator
 from hopper_mjx.policy import LinearPolicy
 from hopper_mjx.render import render_frames
 from hopper_mjx.rollout import device_mesh, make_row_evaluator, record
@@ -50,11 +51,7 @@ import matplotlib.pyplot as plt
 
 EXPERIMENTS = ("heights", "frequency", "perturbation", "long", "frames")
 CONTROLLERS = ("policy", "lqr", "zero")
-# The policy's action is a target change per control step, so deciding every k-th step alone cuts its
-# commanded rest-length speed k-fold; "policy_xk" multiplies its decisions by k to keep that speed
-# (the LQR's action is a velocity times the period, so it keeps it by construction).
-RATE_CONTROLLERS = (*CONTROLLERS, "policy_xk")
-COLOURS = {"policy": "tab:blue", "lqr": "tab:orange", "zero": "tab:gray", "policy_xk": "tab:green"}
+COLOURS = {"policy": "tab:blue", "lqr": "tab:orange", "zero": "tab:gray"}
 
 HEIGHTS_M = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
 HOLDS = (1, 2, 3, 4, 5, 8, 10)  # control steps per decision: 1000, 500, 333, 250, 200, 125, 100 Hz
@@ -73,11 +70,10 @@ STRIP_AFTER_TOUCHDOWN_S = (0.03, 0.1, 0.3, 1.0)
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
 class Controller:
-    """One batch row's controller: its linear policy (its output times `gain`), or the LQR if `use_lqr`,
-    deciding every `hold` control steps."""
+    """One batch row's controller: its linear policy, or the LQR if `use_lqr`, deciding every `hold`
+    control steps."""
 
     policy: LinearPolicy
-    gain: jax.Array
     use_lqr: jax.Array
     hold: jax.Array
 
@@ -122,31 +118,30 @@ class Evaluator:
         self.lqr = design_lqr(env.mj_model)
         self._lengths = make_row_evaluator(env, mesh, self.act, chunk)
         self._traces: dict[tuple[int, int], Any] = {}
-        self._leg_qadr = free_joints(env.mj_model)[1][0]
 
     @property
     def horizon_s(self) -> float:
         return self.env.params.horizon_steps * self.env.dt
 
     def act(self, row: Controller, state: State) -> jax.Array:
-        """The row's decision every `hold` control steps; between them `target - rest length`, the
-        action whose target is the previous one, as an environment at 1 / hold of the rate would hold it."""
+        """The row's decision every `hold` control steps; between them the action whose target is the
+        previous one, as an environment at 1 / hold of the rate would hold it."""
         period = row.hold * self.env.action_repeat  # simulation steps per decision
-        linear = row.gain * row.policy(state.obs)
-        decided = jnp.where(row.use_lqr, self.lqr.action(state, period * self.env.dt), linear)
-        return jnp.where(state.steps % period == 0, decided, state.target - state.data.act)
+        linear = row.policy(state.obs)
+        act = state.data.act
+        lqr = self.env.action_for_target(act, self.lqr.target(state, period * self.env.dt))
+        decided = jnp.where(row.use_lqr, lqr, linear)
+        return jnp.where(state.steps % period == 0, decided, self.env.action_for_target(act, state.target))
 
     def rows(self, policy: LinearPolicy, controller: str, holds: np.ndarray) -> Controller:
-        """Batch rows of `controller` (one of RATE_CONTROLLERS). Every kind carries a policy of the
-        same action scale, since that is a static field: any mix of rows shares one compile."""
-        if controller not in RATE_CONTROLLERS:
-            raise ValueError(f"controller must be one of {RATE_CONTROLLERS}, got {controller!r}")
-        learned = controller in ("policy", "policy_xk")
-        linear = policy if learned else LinearPolicy.zero(policy.action_scale)
+        """Batch rows of `controller` (one of CONTROLLERS). Every kind carries a policy of the same
+        action scale, since that is a static field: any mix of rows shares one compile."""
+        if controller not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
+        linear = policy if controller == "policy" else LinearPolicy.zero(policy.action_scale)
         n = len(holds)
         return Controller(
             policy=jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), linear),
-            gain=jnp.asarray(holds if controller == "policy_xk" else np.ones(n), jnp.float32),
             use_lqr=jnp.full(n, controller == "lqr"),
             hold=jnp.asarray(holds, jnp.int32),
         )
@@ -188,26 +183,31 @@ class Evaluator:
         return np.asarray(steps) * self.env.dt, {k: np.asarray(v) for k, v in records.items()}
 
     def _probe(self, state: State) -> dict[str, jax.Array]:
-        """What a trace keeps. The leg's tilt is taken from its quaternion, 2 asin |(x, y)|, rather than
-        as `env.tilts` does, arccos of the float32 cosine, which cannot resolve tilts below 0.03 deg, the
-        size a settled stance reaches."""
-        _, frame = self.env.tilts(state.data)
-        quat = state.data.qpos[self._leg_qadr + 3 : self._leg_qadr + 7]
-        leg = 2.0 * jnp.arcsin(jnp.minimum(jnp.linalg.norm(quat[1:3]) / jnp.linalg.norm(quat), 1.0))
+        """What a trace keeps (as `native.probe`): tilts and yaw (deg), observation, qpos, rest lengths."""
+        leg, frame, yaw = self.env.angles(state.data.qpos)
         return {
             "leg_tilt_deg": jnp.degrees(leg),
             "frame_tilt_deg": jnp.degrees(frame),
+            "yaw_deg": jnp.degrees(yaw),
             "obs": state.obs,
             "qpos": state.data.qpos,
             "act": state.data.act,
         }
 
 
+ENGINES = ("mjx", "native")
+AnyEvaluator = Evaluator | NativeEvaluator
+
+
 @functools.cache
-def build_evaluator(params: EnvParams) -> Evaluator:
-    """The evaluator of a task on all JAX devices, built once per process: evaluations of the same task
-    (the experiments of one command, a test and the command it runs) share its compiled functions."""
-    return Evaluator(HopperEnv(params), device_mesh())
+def build_evaluator(params: EnvParams, engine: str = "mjx") -> AnyEvaluator:
+    """The evaluator of a task, built once per process: evaluations of the same task (the experiments
+    of one command, a test and the command it runs) share its compiled functions. "mjx" runs on all
+    JAX devices, "native" on native MuJoCo in float64 over this process's cores (`hopper_mjx.native`)."""
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {ENGINES}, got {engine!r}")
+    env = HopperEnv(params)
+    return Evaluator(env, device_mesh()) if engine == "mjx" else NativeEvaluator(env)
 
 
 def reached(lengths_s: np.ndarray, horizon_s: float) -> np.ndarray:
@@ -215,14 +215,28 @@ def reached(lengths_s: np.ndarray, horizon_s: float) -> np.ndarray:
     return lengths_s >= horizon_s - 1e-9
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate: still an interval at 0/n and n/n, where the normal
+    approximation collapses to a point."""
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def summarise(lengths_s: np.ndarray, horizon_s: float) -> dict[str, float]:
-    """Mean, spread and success fraction (episodes that reached the horizon) of one condition."""
+    """Mean, spread and success fraction (episodes that reached the horizon) of one condition, with the
+    success fraction's 95% confidence interval."""
+    up = reached(lengths_s, horizon_s)
+    low, high = wilson_interval(int(up.sum()), up.size)
     return {
         "mean_s": float(lengths_s.mean()),
         "std_s": float(lengths_s.std()),
         "min_s": float(lengths_s.min()),
         "max_s": float(lengths_s.max()),
-        "success": float(np.mean(reached(lengths_s, horizon_s))),
+        "success": float(np.mean(up)),
+        "success_ci95_low": low,
+        "success_ci95_high": high,
     }
 
 
@@ -289,7 +303,7 @@ def _plot_sweep(
 
 
 def _sweep(
-    evaluator: Evaluator,
+    evaluator: AnyEvaluator,
     policy: LinearPolicy,
     conditions: Conditions,
     controllers: Sequence[str],
@@ -300,10 +314,11 @@ def _sweep(
     return {c: evaluator.lengths(policy, c, conditions, episodes, seed) for c in controllers}
 
 
-def _meta(evaluator: Evaluator, experiment: str, episodes: int, seed: int) -> dict[str, Any]:
+def _meta(evaluator: AnyEvaluator, experiment: str, episodes: int, seed: int) -> dict[str, Any]:
     p = evaluator.env.params
     return {
         "experiment": experiment,
+        "engine": "native" if isinstance(evaluator, NativeEvaluator) else "mjx",
         "episodes": episodes,
         "seed": seed,
         "horizon_s": evaluator.horizon_s,
@@ -315,7 +330,7 @@ def _meta(evaluator: Evaluator, experiment: str, episodes: int, seed: int) -> di
 
 
 def heights_experiment(
-    evaluator: Evaluator,
+    evaluator: AnyEvaluator,
     policy: LinearPolicy,
     out: Path,
     episodes: int = 10,
@@ -339,7 +354,7 @@ def heights_experiment(
 
 
 def frequency_experiment(
-    evaluator: Evaluator,
+    evaluator: AnyEvaluator,
     policy: LinearPolicy,
     out: Path,
     episodes: int = 10,
@@ -347,10 +362,9 @@ def frequency_experiment(
     holds: Sequence[int] = HOLDS,
 ) -> list[dict[str, Any]]:
     """Episode length against the control rate (paper Fig. 5): the policy decides every k-th control
-    step of its own rate (and holds its target between), k = `holds`; the LQR likewise. `policy_xk`
-    (see RATE_CONTROLLERS) separates the rate from the action's units."""
+    step of its own rate and holds its target between, k = `holds`; the LQR likewise."""
     conditions = Conditions.grid(len(holds), evaluator.env.params.drop_height, holds=holds)
-    results = _sweep(evaluator, policy, conditions, RATE_CONTROLLERS, episodes, seed)
+    results = _sweep(evaluator, policy, conditions, CONTROLLERS, episodes, seed)
     hz = evaluator.env.params.control_frequency_hz / np.asarray(holds, float)
     meta = {**_meta(evaluator, "frequency", episodes, seed), "holds": list(holds)}
     table = _write_outputs(out, "frequency", "control_hz", [round(float(f), 3) for f in hz], results, meta)
@@ -367,7 +381,7 @@ def frequency_experiment(
 
 
 def perturbation_experiment(
-    evaluator: Evaluator,
+    evaluator: AnyEvaluator,
     policy: LinearPolicy,
     out: Path,
     episodes: int = 10,
@@ -411,7 +425,7 @@ def breaking_points(table: list[dict[str, Any]], column: str) -> dict[str, dict[
 
 
 def long_experiment(
-    evaluator: Evaluator, policy: LinearPolicy, out: Path, episodes: int = 4, seed: int = 0
+    evaluator: AnyEvaluator, policy: LinearPolicy, out: Path, episodes: int = 4, seed: int = 0
 ) -> list[dict[str, Any]]:
     """The policy for the environment's whole horizon (10 minutes on the CLI's default), traced every
     LONG_RECORD_S: does it stay up, and what state does it settle into?"""
@@ -457,7 +471,7 @@ def long_experiment(
 
 
 def _plot_long(
-    path: Path, t: np.ndarray, records: dict[str, np.ndarray], alive: np.ndarray, evaluator: Evaluator
+    path: Path, t: np.ndarray, records: dict[str, np.ndarray], alive: np.ndarray, evaluator: AnyEvaluator
 ) -> None:
     """Tilts (log scale: a settled stance is at thousandths of a degree) and rest lengths over time. The
     rest lengths are shown as the mean of the bottom (c0-c3) and of the top (c4-c7) cables, which move
@@ -517,7 +531,12 @@ def strip_indices(t: np.ndarray, gaps: np.ndarray, length_s: float) -> list[int]
 
 
 def frames_experiment(
-    evaluator: Evaluator, policy: LinearPolicy, out: Path, seed: int = 0, width: int = 320, height: int = 240
+    evaluator: AnyEvaluator,
+    policy: LinearPolicy,
+    out: Path,
+    seed: int = 0,
+    width: int = 320,
+    height: int = 240,
 ) -> list[dict[str, Any]]:
     """One seeded drop of the policy (paper Fig. 3): qpos and rest lengths recorded in the jitted
     rollout at 1 / FRAMES_RECORD_S frames per second, then rendered natively."""

@@ -139,15 +139,16 @@ class LQRController:
         x = jnp.concatenate([coords - self.coords_eq, act - self.act_eq])
         return jnp.clip(-jnp.asarray(self.gain, x.dtype) @ x, -self.speed_limit, self.speed_limit)
 
-    def action(self, state: State, control_period: float) -> jnp.ndarray:
-        """The env action that runs the motors at the commanded velocity for one control period.
+    def target(self, state: State, control_period: float) -> jnp.ndarray:
+        """The rest-length targets that run the motors at the commanded velocity for one control period.
 
-        The env sets target = rest length + action and the motor runs toward it at up to the motor
-        speed, so velocity u held for `control_period` seconds (env.action_repeat * env.dt) is the action
-        u * control_period. The gain is designed for the 1 ms simulation step; at lower control rates it
+        The motor runs toward its target at up to the motor speed, so velocity u held for
+        `control_period` seconds (env.action_repeat * env.dt) is the target rest length + u *
+        control_period. The gain is designed for the 1 ms simulation step; at lower control rates it
         is applied as a zero-order hold, which the design does not account for.
         """
-        return self.velocity(state.data.qpos, state.data.qvel, state.data.act) * control_period
+        act = state.data.act
+        return act + self.velocity(state.data.qpos, state.data.qvel, act) * control_period
 
 
 def free_joints(model: mujoco.MjModel) -> FreeJoints:

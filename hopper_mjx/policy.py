@@ -1,7 +1,12 @@
 """A trained linear policy as a small, dependency-free file (numpy .npz) that anyone can load.
 
-The file holds W, the whitening mean and std, the action scale and the run's config as JSON: enough to
-act without orbax, without the training code, and to know what task the policy was trained on.
+The file holds W, the whitening mean and std, the action scale, the run's config and the task's
+interface (`HopperTask.interface`: observation order and axes, action meaning and limits, control
+rate) as JSON: enough to act without orbax, without the training code or in another simulator, and to
+know what task the policy was trained on.
+
+Format 1 files predate `env.observation_frame` and `env.action_meaning`; their configs are read with
+the behaviour of that time ("world", "change").
 """
 
 from __future__ import annotations
@@ -18,7 +23,8 @@ import numpy as np
 
 from hopper_mjx.env import ACTION_SIZE, OBS_SIZE
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+FORMAT_1_ENV = {"observation_frame": "world", "action_meaning": "change"}
 
 
 class PolicyFileError(ValueError):
@@ -44,7 +50,13 @@ class LinearPolicy:
         return cls(jnp.zeros((ACTION_SIZE, OBS_SIZE)), jnp.zeros(OBS_SIZE), jnp.ones(OBS_SIZE), action_scale)
 
 
-def save_policy(path: str | Path, policy: LinearPolicy, config: dict[str, Any], info: dict[str, Any]) -> None:
+def save_policy(
+    path: str | Path,
+    policy: LinearPolicy,
+    config: dict[str, Any],
+    info: dict[str, Any],
+    interface: dict[str, Any] | None = None,
+) -> None:
     """Write atomically (temp file, then rename), so a crash never leaves a half-written policy."""
     path = Path(path)
     tmp = path.with_suffix(".tmp.npz")
@@ -57,6 +69,7 @@ def save_policy(path: str | Path, policy: LinearPolicy, config: dict[str, Any], 
         action_scale=np.float64(policy.action_scale),
         config=np.array(json.dumps(config)),
         info=np.array(json.dumps(info)),
+        interface=np.array(json.dumps(interface or {})),
     )
     tmp.replace(path)
 
@@ -93,5 +106,10 @@ def load_policy(path: str | Path) -> tuple[LinearPolicy, dict[str, Any]]:
         raise PolicyFileError(f"{path}: the stored config is not valid JSON ({err})") from None
     if not isinstance(config, dict):
         raise PolicyFileError(f"{path}: the stored config is not a JSON object")
+    version = fields.get("format_version", np.int64(1))
+    if version.shape == () and version.dtype.kind in "iu" and int(version) < 2:
+        env = config.get("env", {})
+        if isinstance(env, dict):
+            config["env"] = {**FORMAT_1_ENV, **env}
     policy = LinearPolicy(jnp.asarray(weights), jnp.asarray(mean), jnp.asarray(std), float(scale))
     return policy, config

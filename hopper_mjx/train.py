@@ -194,6 +194,48 @@ def _build(
     return env, ars, make_evaluator(env, mesh, ars_cfg.chunk_control_steps)
 
 
+def _save_best(
+    out: Path, best: LinearPolicy, best_score: jax.Array, cfg: TrainConfig, env: HopperEnv
+) -> None:
+    info = {"eval_mean_s": float(best_score)}
+    save_policy(out / "policy_best.npz", best, to_dict(cfg), info, env.interface())
+
+
+def export_policies(
+    out: Path,
+    cfg: TrainConfig,
+    env: HopperEnv,
+    ars: ARS,
+    state: ARSState,
+    best: LinearPolicy,
+    best_score: jax.Array,
+) -> None:
+    """`policy_final.npz` (the state's noiseless policy) and `policy_best.npz` (the best evaluated
+    one), each with the config, the task's interface and where it came from."""
+    info = {"iteration": int(state.iteration), "episodes": int(state.episodes)}
+    save_policy(out / "policy_final.npz", ars.policy(state), to_dict(cfg), info, env.interface())
+    _save_best(out, best, best_score, cfg, env)
+
+
+def export_run(out_dir: str | Path) -> int:
+    """Write a run's policies from its newest readable checkpoint (a run stopped before its end, or
+    one whose policy files were lost); returns the checkpoint's iteration."""
+    out = Path(out_dir).resolve()
+    try:
+        cfg = config_lib.load(out / "config.json")
+    except config_lib.ConfigError as err:
+        raise RunError(f"{out}: not a run folder ({err})") from None
+    env, ars, _ = build(cfg)
+    state = ars.init(cfg.seed)
+    best = ars.policy(state)
+    restored = _restore_newest_good(out, _checkpoint_tree(state, best, ars.replicate(jnp.asarray(-1.0))))
+    if restored is None:
+        raise RunError(f"{out / 'checkpoints'}: no checkpoint to export")
+    step, tree = restored
+    export_policies(out, cfg, env, ars, tree["state"], tree["best"], tree["best_score"])
+    return step
+
+
 def train(
     cfg: TrainConfig,
     out_dir: str | Path,
@@ -263,6 +305,8 @@ def train(
                 row["eval_success"] = float((lengths >= cfg.env.horizon_steps).mean())
                 if row["eval_mean_s"] > float(best_score):
                     best, best_score = policy, ars.replicate(jnp.asarray(row["eval_mean_s"]))
+                    if primary:
+                        _save_best(out, best, best_score, cfg, env)
             row["iteration_s"] = elapsed
             row["steps_per_s"] = row["sim_steps"] / elapsed
             row["wall_s"] = time.perf_counter() - start_wall
@@ -279,14 +323,13 @@ def train(
                 if manager.latest_step() != it + 1:
                     manager.save(it + 1, args=ocp.args.StandardSave(tree))
                 manager.close()
+                if primary:
+                    export_policies(out, cfg, env, ars, state, best, best_score)
                 raise TrainingInterrupted(it + 1, stop[0] if stop else None)
     manager.wait_until_finished()
     manager.close()
     if primary:
-        config = to_dict(cfg)
-        final_info = {"iteration": int(state.iteration), "episodes": int(state.episodes)}
-        save_policy(out / "policy_final.npz", ars.policy(state), config, final_info)
-        save_policy(out / "policy_best.npz", best, config, {"eval_mean_s": float(best_score)})
+        export_policies(out, cfg, env, ars, state, best, best_score)
         plot_learning_curve(
             [rows], out / "learning_curve.png", cfg.env.horizon_steps * env.dt, labels=[out.name]
         )

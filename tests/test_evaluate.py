@@ -66,7 +66,7 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
     ("name", "column", "values", "controllers"),
     [
         ("heights", "height_m", HEIGHTS, ev.CONTROLLERS),
-        ("frequency", "control_hz", (1000.0, 500.0), ev.RATE_CONTROLLERS),
+        ("frequency", "control_hz", (1000.0, 500.0), ev.CONTROLLERS),
         ("perturbation", "scale", SCALES, ("policy", "lqr")),
     ],
 )
@@ -102,7 +102,6 @@ def test_hold_one_equals_plain_evaluation(evaluator: ev.Evaluator, outputs) -> N
         _policy(), jax.random.PRNGKey(SEED), jnp.full(EPISODES, evaluator.env.params.drop_height)
     )
     np.testing.assert_array_equal(raw["lengths_s"]["policy"][0], np.asarray(plain) * evaluator.env.dt)
-    assert raw["lengths_s"]["policy_xk"][0] == raw["lengths_s"]["policy"][0]  # k = 1 scales nothing
 
 
 def test_hold_equals_an_environment_at_the_lower_rate(evaluator: ev.Evaluator, outputs) -> None:

@@ -1,0 +1,215 @@
+"""The evaluator's second engine: the same episodes on native MuJoCo C in float64.
+
+A result that holds only in MJX could live off float32 round-off or an MJX artefact; this engine runs
+the same MJCF with `mujoco.mj_step` in double precision, with the observation, action, hold and
+termination computed by the same `HopperTask` functions on numpy, from the same seeded starts (drawn by
+the MJX environment's `reset` and cast to float64). `NativeEvaluator` answers the MJX `Evaluator`'s
+`lengths` and `trace`, so every experiment of `hopper_mjx.evaluate` runs on either engine.
+
+Episodes run one per task in worker processes (spawned: they import no JAX backend), as many as the
+cores this process may use; a Python loop over `mj_step` costs about 20-40 us per 1 ms step.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import functools
+import multiprocessing
+import os
+from typing import Any
+
+import jax
+import mujoco
+import numpy as np
+
+from hopper_mjx.env import EnvParams, HopperEnv, HopperTask
+from hopper_mjx.lqr import LQRController, design_lqr
+from hopper_mjx.policy import LinearPolicy
+
+
+@dataclasses.dataclass(frozen=True)
+class NativePolicy:
+    """A LinearPolicy's arrays in float64 numpy, picklable for the workers."""
+
+    weights: np.ndarray
+    mean: np.ndarray
+    std: np.ndarray
+    action_scale: float
+
+    @classmethod
+    def of(cls, policy: LinearPolicy) -> NativePolicy:
+        arrays = (np.asarray(a, np.float64) for a in (policy.weights, policy.mean, policy.std))
+        return cls(*arrays, float(policy.action_scale))
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.action_scale * (self.weights @ ((obs - self.mean) / self.std))
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeSpec:
+    """One native episode: its start, its controller ("policy", "lqr" or "zero"), control steps per
+    decision, and, if `every` > 0, a trace of `count` + 1 records
+    taken every `every` control steps."""
+
+    qpos: np.ndarray
+    qvel: np.ndarray
+    controller: str
+    hold: int
+    every: int = 0
+    count: int = 0
+
+
+def probe(task: HopperTask, qpos: np.ndarray, act: np.ndarray, obs: np.ndarray) -> dict[str, Any]:
+    """What a trace keeps, as the MJX evaluator's probe does."""
+    leg, frame, yaw = task.angles(qpos, np)
+    return {
+        "leg_tilt_deg": np.degrees(leg),
+        "frame_tilt_deg": np.degrees(frame),
+        "yaw_deg": np.degrees(yaw),
+        "obs": obs.astype(np.float32),
+        "qpos": qpos.copy(),
+        "act": act.copy(),
+    }
+
+
+@functools.cache
+def _lqr(task: HopperTask) -> LQRController:
+    return design_lqr(task.mj_model)
+
+
+def _decide(task: HopperTask, policy: NativePolicy, spec: EpisodeSpec, d: mujoco.MjData, obs: np.ndarray):
+    if spec.controller == "lqr":
+        period_s = spec.hold * task.action_repeat * task.dt
+        velocity = _lqr(task).native_velocity(d.qpos, d.qvel, d.act)
+        return task.action_for_target(d.act, d.act + velocity * period_s)
+    if spec.controller == "policy":
+        return policy(obs)
+    return np.zeros(task.action_size)
+
+
+def control_step(
+    task: HopperTask, d: mujoco.MjData, target: np.ndarray, steps: int, horizon_steps: int
+) -> tuple[int, bool]:
+    """`HopperEnv.step`'s simulation steps toward `target`, natively: (steps upright so far, alive).
+
+    The motor command each simulation step is (target - rest length) / dt, clamped by the model's
+    ctrlrange. A step that leaves the hopper tilted past a limit or diverged (non-finite or too fast a
+    state, or MuJoCo's own reset after a bad acceleration) ends the episode, as does the horizon.
+    """
+    for _ in range(task.action_repeat):
+        d.ctrl[:] = (target - d.act) / task.dt
+        mujoco.mj_step(task.mj_model, d)
+        bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
+        if bad or not (task.sane(d.qpos, d.qvel, np) and task.upright(d.qpos, np)):
+            return steps, False
+        steps += 1
+        if steps >= horizon_steps:
+            return steps, False
+    return steps, True
+
+
+def run_episode(
+    task: HopperTask, policy: NativePolicy, spec: EpisodeSpec, horizon_steps: int
+) -> tuple[int, dict[str, np.ndarray] | None]:
+    """(simulation steps upright, trace or None) of one episode. Every `hold` control steps the
+    controller decides a target, held until the next decision; a non-finite action ends the episode,
+    as does, when traced, its last record."""
+    d = mujoco.MjData(task.mj_model)
+    d.qpos[:], d.qvel[:], d.act[:] = spec.qpos, spec.qvel, task.act0
+    target = task.act0.copy()
+    obs = task.observation(d.qpos, d.qvel, d.act, np)
+    records = [probe(task, d.qpos, d.act, obs)] if spec.every else []
+    steps, control, alive = 0, 0, True
+    while alive and not (spec.every and len(records) > spec.count):
+        if control % spec.hold == 0:
+            action = _decide(task, policy, spec, d, obs)
+            if not np.all(np.isfinite(action)):
+                break
+            target = task.target(d.act, action, np)
+        steps, alive = control_step(task, d, target, steps, horizon_steps)
+        control += 1
+        obs = task.observation(d.qpos, d.qvel, d.act, np)
+        if spec.every and control % spec.every == 0:
+            records.append(probe(task, d.qpos, d.act, obs))
+    if not spec.every:
+        return steps, None
+    records += [probe(task, d.qpos, d.act, obs)] * (spec.count + 1 - len(records))  # the final state
+    return steps, {k: np.stack([r[k] for r in records]) for k in records[0]}
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(params: EnvParams) -> None:
+    _WORKER["task"] = HopperTask(params)
+
+
+def _run(args: tuple[NativePolicy, EpisodeSpec, int]) -> tuple[int, dict[str, np.ndarray] | None]:
+    return run_episode(_WORKER["task"], *args)
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its affinity mask), not the host's count."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+class NativeEvaluator:
+    """The MJX `Evaluator`'s interface (`lengths`, `trace`, `env`, `horizon_s`) on native MuJoCo."""
+
+    engine = "native"
+
+    def __init__(self, env: HopperEnv, workers: int | None = None):
+        self.env = env
+        self.task = HopperTask(env.params)
+        self.workers = workers or available_cores()
+        self._starts = jax.jit(jax.vmap(env.reset))
+
+    @property
+    def horizon_s(self) -> float:
+        return self.env.params.horizon_steps * self.env.dt
+
+    def starts(
+        self, rngs: jax.Array, heights: np.ndarray, scales: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(qpos, qvel) in float64 of the MJX environment's seeded starts."""
+        state = self._starts(rngs, np.asarray(heights, np.float32), np.asarray(scales, np.float32))
+        return np.asarray(state.data.qpos, np.float64), np.asarray(state.data.qvel, np.float64)
+
+    def _map(self, policy: LinearPolicy, specs: list[EpisodeSpec]) -> list[tuple[int, Any]]:
+        native, horizon = NativePolicy.of(policy), self.env.params.horizon_steps
+        jobs = [(native, spec, horizon) for spec in specs]
+        if self.workers == 1:
+            _init_worker(self.env.params)
+            return [_run(job) for job in jobs]
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(
+            self.workers, mp_context=context, initializer=_init_worker, initargs=(self.env.params,)
+        ) as pool:
+            return list(pool.map(_run, jobs, chunksize=max(1, len(jobs) // (8 * self.workers))))
+
+    def lengths(
+        self, policy: LinearPolicy, controller: str, conditions, episodes: int, seed: int
+    ) -> np.ndarray:
+        """Episode lengths (s), shape (conditions, episodes), from the seeds the MJX evaluator uses."""
+        c = len(conditions.heights)
+        rngs = np.tile(np.asarray(jax.random.split(jax.random.PRNGKey(seed), episodes)), (c, 1))
+        qpos, qvel = self.starts(
+            rngs, np.repeat(conditions.heights, episodes), np.repeat(conditions.scales, episodes)
+        )
+        holds = np.repeat(conditions.holds, episodes)
+        specs = [EpisodeSpec(qpos[i], qvel[i], controller, int(holds[i])) for i in range(len(holds))]
+        steps = np.array([s for s, _ in self._map(policy, specs)])
+        return steps.reshape(c, episodes) * self.env.dt
+
+    def trace(
+        self, policy: LinearPolicy, episodes: int, seed: int, every: int, count: int
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """As `Evaluator.trace`: episodes from the task's drop height, recorded every `every` steps."""
+        rngs = jax.random.split(jax.random.PRNGKey(seed), episodes)
+        heights = np.full(episodes, self.env.params.drop_height)
+        qpos, qvel = self.starts(rngs, heights, np.ones(episodes))
+        specs = [EpisodeSpec(qpos[i], qvel[i], "policy", 1, every, count) for i in range(episodes)]
+        results = self._map(policy, specs)
+        records = {k: np.stack([r[k] for _, r in results]) for k in results[0][1]}
+        return np.array([s for s, _ in results]) * self.env.dt, records
