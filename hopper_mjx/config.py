@@ -56,6 +56,10 @@ MAX_NESTING = 32
 about 5): deeper documents would exhaust Python's recursion limit when copied or printed."""
 
 
+SOLVED_SUCCESS = 0.9
+"""The paper's "solved": at least 9 of 10 evaluation episodes stand the whole horizon."""
+
+
 class ConfigError(ValueError):
     """A config value that cannot be used; the message starts with the key's dotted path."""
 
@@ -116,6 +120,8 @@ class TrainConfig:
 
     `iterations` is the budget; `eval_every` iterations the noiseless policy is evaluated on
     `eval_episodes` seeded drops; `checkpoint_every` iterations a checkpoint is written (and at the end).
+    `stop_when_solved` > 0 ends the run, as if its budget were spent, after that many consecutive
+    evaluations in which at least `SOLVED_SUCCESS` of the episodes reached the horizon (0: never).
     `num_devices`: how many JAX devices share the rollouts (counted over all processes), or "all"; on a
     CPU machine each core is made a device. `distributed`: join the other processes of a multi-process
     run (hopper_mjx.distributed) before anything else. These two (`LAYOUT_KEYS`) choose the hardware,
@@ -127,6 +133,7 @@ class TrainConfig:
     eval_every: int = 10
     eval_episodes: int = 10
     checkpoint_every: int = 10
+    stop_when_solved: int = 0
     num_devices: int | str = "all"
     distributed: bool = False
     env: EnvParams = dataclasses.field(default_factory=EnvParams)
@@ -139,6 +146,7 @@ class TrainConfig:
             "eval_every": self.eval_every >= 1,
             "eval_episodes": 1 <= self.eval_episodes <= MAX_EVAL_EPISODES,
             "checkpoint_every": self.checkpoint_every >= 1,
+            "stop_when_solved": 0 <= self.stop_when_solved <= INT32_MAX,
             "num_devices": self.num_devices == "all"
             or (isinstance(self.num_devices, int) and 1 <= self.num_devices <= MAX_DEVICES),
         }

@@ -15,9 +15,12 @@ size. Every condition sees the same seeds (common random numbers), so difference
 are not differences between starts.
 
 Lower control rates are emulated on the policy's own environment rather than by building one per rate:
-between decisions a row's action is `target - rest length`, which keeps the previous target, so
-deciding every k-th control step is the environment at 1/k of its rate (`tests/test_evaluate.py`
+between decisions a row's action is the one that keeps the previous target (`env.action_for_target`),
+so deciding every k-th control step is the environment at 1/k of its rate (`tests/test_evaluate.py`
 checks both against each other).
+
+Every experiment runs on either engine (`build_evaluator(params, engine)`): MJX in float32, batched,
+or native MuJoCo C in float64 (`hopper_mjx.native`), from the same seeded starts.
 """
 
 from __future__ import annotations
@@ -454,6 +457,7 @@ def long_experiment(
                 "max_frame_tilt_deg": float(frame[alive[e]].max()),
                 "final_leg_tilt_deg_mean": float(leg[keep].mean()) if keep.any() else math.nan,
                 "final_node_speed_max": float(speeds[keep].max()) if keep.any() else math.nan,
+                "final_yaw_deg": float(records["yaw_deg"][e][alive[e]][-1]),
                 "final_rest_lengths_m": " ".join(f"{x:.5f}" for x in obs[alive[e]][-1, :8]),
             }
         )
@@ -475,10 +479,11 @@ def _plot_long(
 ) -> None:
     """Tilts (log scale: a settled stance is at thousandths of a degree) and rest lengths over time. The
     rest lengths are shown as the mean of the bottom (c0-c3) and of the top (c4-c7) cables, which move
-    together when the stance is symmetric, so slow drifts of the whole structure stand out."""
+    together when the stance is symmetric, so slow drifts of the whole structure stand out; and the
+    frame's yaw, which nothing resists and which a world-axis observation reads as a tilt pattern."""
     p = evaluator.env.params
     minutes = t / 60.0
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
+    fig, axes = plt.subplots(4, 1, figsize=(8, 9.5), sharex=True)
     for e in range(alive.shape[0]):
         colour = f"C{e}"
         for ax, key in zip(axes[:2], ("leg_tilt_deg", "frame_tilt_deg"), strict=True):
@@ -492,15 +497,18 @@ def _plot_long(
         rest = np.where(alive[e][:, None], records["act"][e], np.nan) * 100
         axes[2].plot(minutes, rest[:, :4].mean(1), lw=0.8, color=colour)
         axes[2].plot(minutes, rest[:, 4:].mean(1), lw=0.8, color=colour, ls="--")
+        axes[3].plot(minutes, np.where(alive[e], records["yaw_deg"][e], np.nan), lw=0.8, color=colour)
     axes[0].axhline(p.leg_tilt_limit_deg, color="k", ls="--", lw=0.8)
     axes[1].axhline(p.frame_tilt_limit_deg, color="k", ls="--", lw=0.8)
     axes[0].set_ylabel("leg tilt (deg)")
     axes[1].set_ylabel("frame-edge elevation (deg)")
     axes[0].set_yscale("log")
     axes[1].set_yscale("log")
-    axes[0].legend(fontsize=7, loc="upper right")
+    if alive.shape[0] <= 10:
+        axes[0].legend(fontsize=7, loc="upper right")
     axes[2].set_ylabel("mean rest length (cm)\nbottom solid, top dashed")
-    axes[2].set_xlabel("time (min)")
+    axes[3].set_ylabel("frame yaw (deg)")
+    axes[3].set_xlabel("time (min)")
     axes[0].set_title(f"{evaluator.horizon_s / 60:g} simulated minutes of the policy")
     for ax in axes:
         ax.grid(alpha=0.3)

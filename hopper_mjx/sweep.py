@@ -8,7 +8,7 @@ Sweep file (JSON):
    "solved_success": 0.9}                           # evaluation success rate that counts as solved
 Keys are dotted config paths. Every run's config is built and validated before the first run starts, so a
 bad key fails the whole sweep at once, naming it. Each run lives in OUT/<name>/; a finished run (its
-policy_final.npz exists) is skipped on restart, an unfinished one is resumed. A run's name is its
+policy_final.npz says so) is skipped on restart, an unfinished one is resumed. A run's name is its
 overrides and seed, e.g. `ars.step_size=0.02,seed=0`; a name longer than a file name may be (`NAME_MAX`
 bytes) keeps its start and ends in a hash of the whole; two runs whose names coincide (a value or seed
 listed twice) would share a folder and fail the sweep. Every error message starts with `sweep`.
@@ -167,7 +167,7 @@ def run_sweep(
     """Run (or finish) every run of the sweep; write summary.csv, summary.md and learning_curves.png."""
     from hopper_mjx.env import load_model
     from hopper_mjx.plots import plot_learning_curves_by_group
-    from hopper_mjx.train import read_metrics
+    from hopper_mjx.train import is_finished, read_metrics
 
     runs, solved_success = plan(path)
     out = Path(out_dir)
@@ -175,7 +175,7 @@ def run_sweep(
     table, groups = [], {}
     for i, (name, overrides, cfg) in enumerate(runs, 1):
         run_dir = out / name
-        if (run_dir / "policy_final.npz").exists():
+        if is_finished(run_dir):
             log(f"[{i}/{len(runs)}] {name}: finished earlier, skipped")
             rows = read_metrics(run_dir / "metrics.jsonl")
         else:

@@ -194,6 +194,16 @@ def _build(
     return env, ars, make_evaluator(env, mesh, ars_cfg.chunk_control_steps)
 
 
+def _trailing_solved(rows: list[Row]) -> int:
+    """How many of the last evaluations in `rows` were solved in a row (a resumed run keeps counting)."""
+    count = 0
+    for row in reversed([r for r in rows if "eval_success" in r]):
+        if row["eval_success"] < config_lib.SOLVED_SUCCESS:
+            break
+        count += 1
+    return count
+
+
 def _save_best(
     out: Path, best: LinearPolicy, best_score: jax.Array, cfg: TrainConfig, env: HopperEnv
 ) -> None:
@@ -209,12 +219,25 @@ def export_policies(
     state: ARSState,
     best: LinearPolicy,
     best_score: jax.Array,
+    finished: bool = False,
 ) -> None:
     """`policy_final.npz` (the state's noiseless policy) and `policy_best.npz` (the best evaluated
-    one), each with the config, the task's interface and where it came from."""
-    info = {"iteration": int(state.iteration), "episodes": int(state.episodes)}
+    one), each with the config, the task's interface and where it came from; `finished` marks a run
+    that ended by its budget or by `stop_when_solved`, not by a signal or an export."""
+    info = {"iteration": int(state.iteration), "episodes": int(state.episodes), "finished": finished}
     save_policy(out / "policy_final.npz", ars.policy(state), to_dict(cfg), info, env.interface())
     _save_best(out, best, best_score, cfg, env)
+
+
+def is_finished(out_dir: str | Path) -> bool:
+    """Whether the run in `out_dir` ended (its final policy says so; files from before that mark
+    existed only at the end)."""
+    path = Path(out_dir) / "policy_final.npz"
+    if not path.exists():
+        return False
+    with np.load(path, allow_pickle=False) as f:
+        info = json.loads(str(f["info"])) if "info" in f.files else {}
+    return bool(info.get("finished", True))
 
 
 def export_run(out_dir: str | Path) -> int:
@@ -278,9 +301,11 @@ def train(
     manager = _open_checkpoints(out)
 
     start_wall = time.perf_counter() - (rows[-1]["wall_s"] if rows else 0.0)
+    solved_evals = _trailing_solved(rows)
     metrics_file = metrics_path.open("a") if primary else contextlib.nullcontext()
     with metrics_file, _stop_requests() as stop:
-        for it in range(int(state.iteration), cfg.iterations):
+        solved = 0 < cfg.stop_when_solved <= solved_evals  # a resumed run that had already stopped
+        for it in range(int(state.iteration), int(state.iteration) if solved else cfg.iterations):
             t0 = time.perf_counter()
             state, m = ars.iteration(state)
             m = jax.device_get(m)
@@ -307,6 +332,8 @@ def train(
                     best, best_score = policy, ars.replicate(jnp.asarray(row["eval_mean_s"]))
                     if primary:
                         _save_best(out, best, best_score, cfg, env)
+                solved_evals = solved_evals + 1 if row["eval_success"] >= config_lib.SOLVED_SUCCESS else 0
+                last = last or 0 < cfg.stop_when_solved <= solved_evals
             row["iteration_s"] = elapsed
             row["steps_per_s"] = row["sim_steps"] / elapsed
             row["wall_s"] = time.perf_counter() - start_wall
@@ -319,6 +346,8 @@ def train(
                 manager.save(it + 1, args=ocp.args.StandardSave(tree))
             if progress is not None:
                 progress(row, cfg)
+            if last:
+                break
             if distributed.any_process(bool(stop)) and not last:
                 if manager.latest_step() != it + 1:
                     manager.save(it + 1, args=ocp.args.StandardSave(tree))
@@ -329,7 +358,7 @@ def train(
     manager.wait_until_finished()
     manager.close()
     if primary:
-        export_policies(out, cfg, env, ars, state, best, best_score)
+        export_policies(out, cfg, env, ars, state, best, best_score, finished=True)
         plot_learning_curve(
             [rows], out / "learning_curve.png", cfg.env.horizon_steps * env.dt, labels=[out.name]
         )

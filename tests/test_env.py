@@ -24,7 +24,7 @@ from conftest import (
     tilts_deg,
 )
 
-from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, EnvParams, HopperEnv
+from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, EnvParams, HopperEnv, HopperTask
 
 DT = 1e-3  # s
 G = 9.81  # m/s^2
@@ -233,13 +233,23 @@ def test_observation_at_symmetric_start(small_env_fns: tuple[Callable, Callable]
     np.testing.assert_array_equal(vel, 0.0)
 
 
+def _unturn(frame_mat: np.ndarray) -> np.ndarray:
+    """The rotation (..., 3, 3) by minus the yaw of a frame orientation's x axis: world to heading axes."""
+    yaw = np.arctan2(frame_mat[..., 1, 0], frame_mat[..., 0, 0])
+    c, s, zero, one = np.cos(yaw), np.sin(yaw), np.zeros_like(yaw), np.ones_like(yaw)
+    rows = [[c, s, zero], [-s, c, zero], [zero, zero, one]]
+    return np.moveaxis(np.array(rows), (0, 1), (-2, -1))
+
+
 def _native_obs(env: HopperEnv, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Node positions relative to the frame's centre of mass and node world velocities, by native MuJoCo."""
+    """Node positions relative to the frame's centre of mass and node world velocities, by native MuJoCo,
+    in the heading axes (world axes turned by minus the frame's yaw, read off MuJoCo's frame xmat)."""
     m = env.mj_model
     d = mujoco.MjData(m)
     d.qpos[:], d.qvel[:] = qpos, qvel
     mujoco.mj_forward(m, d)
     com = d.xipos[m.body("frame").id]
+    unturn = _unturn(d.xmat[m.body("frame").id].reshape(3, 3))
     pos, vel = [], []
     for name in ("n0", "n1", "n2", "n3", "n4", "n5"):
         sid = m.site(name).id
@@ -247,13 +257,13 @@ def _native_obs(env: HopperEnv, qpos: np.ndarray, qvel: np.ndarray) -> tuple[np.
         res = np.zeros(6)
         mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, sid, res, 0)
         vel.append(res[3:])
-    return np.array(pos), np.array(vel)
+    return np.array(pos) @ unturn.T, np.array(vel) @ unturn.T
 
 
 def test_observation_nodes_match_native_kinematics(env: HopperEnv, drop_run: Run) -> None:
     """Node positions (relative to the frame's centre of mass) and world velocities in the observation equal
-    native MuJoCo's site positions and site velocities, at a tilted rotating reset and at fast-rotating
-    states mid-rollout (just before a fall)."""
+    native MuJoCo's site positions and site velocities in the heading axes, at a tilted rotating reset
+    and at fast-rotating states mid-rollout (just before a fall)."""
     traj = drop_run.traj
     cases = [
         (
@@ -278,7 +288,8 @@ def test_observation_nodes_match_native_kinematics(env: HopperEnv, drop_run: Run
 
 def test_node_velocities_are_position_differences(env: HopperEnv, drop_run: Run) -> None:
     """Along every rollout row, each node's observed velocity equals the finite difference of its world
-    position (observed position + frame centre of mass) over the step that produced it.
+    position (observed position, turned back to world axes, + frame centre of mass) over the step that
+    produced it.
 
     Tolerance 5e-3 m/s: MuJoCo's Euler step moves positions by exactly dt * (new velocity), but rotation
     moves a node along a chord, not the tangent, off by ~|w|^2 r dt / 2 (<= 1.5e-3 m/s at 5 rad/s and
@@ -291,9 +302,12 @@ def test_node_velocities_are_position_differences(env: HopperEnv, drop_run: Run)
         np.float64
     )
     obs = np.concatenate([np.asarray(drop_run.start.obs)[:, None], traj.obs], axis=1).astype(np.float64)
-    com = qpos[..., 0:3] + quat_mat(qpos[..., 3:7]) @ ipos
+    frame = quat_mat(qpos[..., 3:7])
+    com = qpos[..., 0:3] + frame @ ipos
     _, rel, vel = _split_obs(obs)
-    world = rel + com[..., None, :]
+    turn = np.swapaxes(_unturn(frame), -1, -2)[..., None, :, :]  # heading axes back to world axes
+    world = (turn @ rel[..., None])[..., 0] + com[..., None, :]
+    vel = (turn @ vel[..., None])[..., 0]
     fd = np.diff(world, axis=1) / DT
     # Steps that simulated: those taken while not yet done (the terminating step's result is kept too).
     alive = ~np.concatenate([np.zeros((BATCH, 1), bool), traj.done[:, :-1]], axis=1)
@@ -351,3 +365,49 @@ def test_reset_perturbation_is_seeded_and_bounded(env: HopperEnv, reset_batch: C
     gap = qpos[:, 9] - 0.1 * axis[:, 2] - 0.002
     # The centre is placed at the drop height + 0.102 m whatever the tilt: a 1 deg tilt lifts the foot 15 um.
     np.testing.assert_allclose(gap, np.asarray(heights), atol=2e-5)
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
+
+
+def test_heading_observation_does_not_change_when_the_whole_robot_turns(drop_run: Run) -> None:
+    """A state and the same state turned 0.7 rad about the vertical (both bodies, their velocities):
+    in heading axes the observations are equal, as the physics is; in world axes every node vector is
+    turned by 0.7 rad (the yaw drift a world-axis policy reads as a tilt pattern)."""
+    qpos = np.asarray(drop_run.traj.qpos[0, 100], np.float64)
+    qvel = np.asarray(drop_run.traj.qvel[0, 100], np.float64)
+    act = np.asarray(drop_run.traj.obs[0, 100, :8], np.float64)
+    angle = 0.7
+    turn = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
+    yaw_quat = np.array([np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
+    turned_qpos, turned_qvel = qpos.copy(), qvel.copy()
+    for qadr, vadr in ((0, 0), (7, 6)):  # free joints: world position and linear velocity, local rate
+        turned_qpos[qadr : qadr + 3] = turn @ qpos[qadr : qadr + 3]
+        turned_qpos[qadr + 3 : qadr + 7] = _quat_mul(yaw_quat, qpos[qadr + 3 : qadr + 7])
+        turned_qvel[vadr : vadr + 3] = turn @ qvel[vadr : vadr + 3]
+    heading = HopperTask(EnvParams(observation_frame="heading"))
+    world = HopperTask(EnvParams(observation_frame="world"))
+    a, b = heading.observation(qpos, qvel, act, np), heading.observation(turned_qpos, turned_qvel, act, np)
+    np.testing.assert_allclose(a, b, atol=1e-12)
+    a, b = world.observation(qpos, qvel, act, np), world.observation(turned_qpos, turned_qvel, act, np)
+    _, pos, vel = _split_obs(a)
+    _, turned_pos, turned_vel = _split_obs(b)
+    np.testing.assert_allclose(turned_pos, pos @ turn.T, atol=1e-12)
+    np.testing.assert_allclose(turned_vel, vel @ turn.T, atol=1e-12)
+    assert np.abs(turned_pos - pos).max() > 0.01  # the turn really moves the world-axis vectors
+
+
+@pytest.mark.parametrize(("key", "value"), [("observation_frame", "body"), ("action_meaning", "velocity")])
+def test_unknown_observation_frame_or_action_meaning_is_refused(key: str, value: str) -> None:
+    with pytest.raises(ValueError, match=f"^{key}: 'velocity'|^{key}: 'body'"):
+        EnvParams(**{key: value}).validate()

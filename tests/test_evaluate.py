@@ -7,6 +7,7 @@ of the batched evaluator; the CLI test reuses the frames trace compiled by the m
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -31,6 +32,12 @@ HOLDS = (1, 2)
 SCALES = (0.0, 4.0)
 
 
+# The "change" action: a held change is reached in the first step, so the hold changes the outcome of
+# a small random policy, and the equivalence tests below have teeth (a smooth "target" policy's
+# episodes come out the same at 1000 and 500 Hz to the step). test_native covers "target" holds.
+PARAMS = EnvParams(horizon_steps=HORIZON, action_meaning="change")
+
+
 def _policy() -> LinearPolicy:
     """Small random gains: it survives the fall, lands, and falls soon after, each hold differently."""
     weights = 0.03 * jax.random.normal(jax.random.PRNGKey(1), (8, 44))
@@ -39,7 +46,7 @@ def _policy() -> LinearPolicy:
 
 @pytest.fixture(scope="module")
 def evaluator() -> ev.Evaluator:
-    return ev.build_evaluator(EnvParams(horizon_steps=HORIZON))
+    return ev.build_evaluator(PARAMS)
 
 
 @pytest.fixture(scope="module")
@@ -109,7 +116,7 @@ def test_hold_equals_an_environment_at_the_lower_rate(evaluator: ev.Evaluator, o
     and it changes the outcome, so the comparison has teeth."""
     raw = json.loads((outputs[0] / "frequency.json").read_text())
     assert raw["holds"] == list(HOLDS)
-    slow = HopperEnv(EnvParams(horizon_steps=HORIZON, control_frequency_hz=500.0))
+    slow = HopperEnv(dataclasses.replace(PARAMS, control_frequency_hz=500.0))
     lengths = make_evaluator(slow, evaluator.mesh)(
         _policy(), jax.random.PRNGKey(SEED), jnp.full(EPISODES, slow.params.drop_height)
     )

@@ -25,7 +25,7 @@ from hopper_mjx.config import to_dict
 from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, HopperEnv
 from hopper_mjx.policy import LinearPolicy, PolicyFileError, load_policy, save_policy
 from hopper_mjx.rollout import device_mesh
-from hopper_mjx.train import TrainingInterrupted, _checkpoint_tree, build, read_metrics, train
+from hopper_mjx.train import TrainingInterrupted, _checkpoint_tree, build, is_finished, read_metrics, train
 
 RUNNER = Path(__file__).with_name("fault_runner.py")
 CRASHES = {
@@ -122,13 +122,17 @@ def test_ctrl_c_or_sigterm_finishes_the_iteration_writes_a_checkpoint_and_says_h
     crashed, uninterrupted, crash: str, name: str
 ) -> None:
     """SIGINT (Ctrl-C) or SIGTERM (`kill`, a cluster's preemption) while iteration 3 computes: the
-    iteration completes, checkpoint 3 is written (off the every-2 schedule), exit code 130, and the
-    message gives the command that continues the run."""
+    iteration completes, checkpoint 3 is written (off the every-2 schedule), exit code 130, the
+    message gives the command that continues the run, and both policies of iteration 3 are written,
+    marked unfinished (a sweep resumes such a run rather than skipping it)."""
     run, code, err = crashed[crash]
     assert code == 130, err[-3000:]
     assert f"{name}: stopped after iteration 3, checkpoint written" in err
     assert f"continue with: hopper-mjx train --config {run.parent / 'tiny.json'} --out {run} --resume" in err
     assert _metric_lines(run) == [1, 2, 3] and checkpoint_steps(run) == [2, 3]
+    with np.load(run / "policy_final.npz") as f:
+        assert json.loads(str(f["info"])) == {"iteration": 3, "episodes": 12, "finished": False}
+    assert (run / "policy_best.npz").exists() and not is_finished(run)
     _same_run(run, train(TINY, run, resume=True), uninterrupted)
 
 
@@ -400,14 +404,12 @@ def test_non_finite_action_ends_the_episode_as_diverged(small_env_fns, value: fl
 
 
 def test_absurd_finite_action_is_clipped_not_a_fault(small_env: HopperEnv, small_env_fns) -> None:
-    """An action of 1e30 m is clipped to the action limit: the episode goes on, unflagged."""
+    """An action of 1e30 m is clamped to the upper rest-length limit: the episode goes on, unflagged."""
     reset, step = small_env_fns
     state = reset(jax.random.key(0))
     after = step(state, jnp.full(ACTION_SIZE, 1e30))
     assert not bool(after.done) and not bool(after.diverged)
-    np.testing.assert_allclose(
-        np.asarray(after.target - state.data.act), small_env.params.action_limit, rtol=1e-5
-    )
+    np.testing.assert_allclose(np.asarray(after.target), small_env.rest_range[:, 1], rtol=1e-6)
 
 
 def test_exploding_state_ends_the_episode_as_diverged(small_env: HopperEnv, small_env_fns) -> None:
