@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
 import time
 from pathlib import Path
 
@@ -39,7 +38,9 @@ def main() -> None:
 
     import jax
 
-    jax.config.update("jax_num_cpu_devices", len(os.sched_getaffinity(0)))
+    from hopper_mjx.distributed import available_cores
+
+    jax.config.update("jax_num_cpu_devices", available_cores())
     from hopper_mjx import evaluate as ev
     from hopper_mjx.config import from_dict
     from hopper_mjx.policy import load_policy

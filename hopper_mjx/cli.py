@@ -13,7 +13,6 @@ import contextlib
 import dataclasses
 import json
 import logging
-import os
 import sys
 import time
 from pathlib import Path
@@ -28,14 +27,14 @@ class UsageError(Exception):
 
 
 def _configure_devices(num_devices: int | str) -> None:
-    """Expose the CPU cores as JAX devices before JAX initialises its backend.
+    """Expose the CPU cores this process may use as JAX devices before JAX initialises its backend.
 
     JAX on the CPU runs one small computation on one core; as separate devices, the cores each take a
     share of the rollouts. On a GPU machine this only changes the (unused) CPU backend.
     """
     import jax
 
-    count = (os.cpu_count() or 1) if num_devices == "all" else int(num_devices)
+    count = distributed.available_cores() if num_devices == "all" else int(num_devices)
     # If JAX already started in this process (a notebook, a test), it keeps its devices.
     with contextlib.suppress(RuntimeError):
         jax.config.update("jax_num_cpu_devices", count)

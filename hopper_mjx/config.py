@@ -71,8 +71,9 @@ class ARSConfig:
     `symmetric_policy` restricts the search to linear policies that respect the hopper's D4 symmetry
     (hopper_mjx.symmetry): 56 free parameters instead of 352, and symmetric motions (the drop, the
     bounce) can no longer excite tilting cable patterns.
-    `action_scale` maps the policy's output to metres of target change per control step: the motor
-    covers 0.3 mm per 1 ms, so W x ~ 1 is full motor speed at 1000 Hz, and W stays of order one.
+    `action_scale` maps the policy's output to the action's metres (`env.action_meaning`): 0.01 makes
+    W x ~ 1 a 1 cm target offset for "target" (the rest lengths span 12 cm); for "change" 3e-4 made
+    W x ~ 1 full motor speed at 1000 Hz (0.3 mm per 1 ms). Either way W stays of order one.
     `rollout_horizon_steps` optionally cuts training rollouts shorter than the task's horizon (evaluation
     always uses the task's). `curriculum_*`: when `curriculum_start_height` is set, training drops start
     at that height and rise by `curriculum_increment` after every iteration whose mean episode length
@@ -86,7 +87,7 @@ class ARSConfig:
     reward_shift: float = 0.0
     normalize_observations: bool = True
     symmetric_policy: bool = True
-    action_scale: float = 3e-4
+    action_scale: float = 0.01
     optimizer: str = "sgd"
     chunk_control_steps: int = 100
     rollout_horizon_steps: int | None = None

@@ -29,6 +29,12 @@ ENV_VARS = {
 (JAX itself reads only JAX_COORDINATOR_ADDRESS.)"""
 
 
+def available_cores() -> int:
+    """The cores this process may run on (its affinity mask, which a scheduler's allocation or a
+    container's cpuset sets), not the host's count, which `os.cpu_count` gives."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def initialize() -> None:
     """Join the run's other processes; blocks until all have joined. Call before anything uses JAX."""
     kwargs: dict[str, str | int] = {}

@@ -16,13 +16,13 @@ import concurrent.futures
 import dataclasses
 import functools
 import multiprocessing
-import os
 from typing import Any
 
 import jax
 import mujoco
 import numpy as np
 
+from hopper_mjx.distributed import available_cores
 from hopper_mjx.env import EnvParams, HopperEnv, HopperTask
 from hopper_mjx.lqr import LQRController, design_lqr
 from hopper_mjx.policy import LinearPolicy
@@ -147,11 +147,6 @@ def _init_worker(params: EnvParams) -> None:
 
 def _run(args: tuple[NativePolicy, EpisodeSpec, int]) -> tuple[int, dict[str, np.ndarray] | None]:
     return run_episode(_WORKER["task"], *args)
-
-
-def available_cores() -> int:
-    """The cores this process may run on (its affinity mask), not the host's count."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 class NativeEvaluator:

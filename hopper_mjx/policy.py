@@ -45,7 +45,7 @@ class LinearPolicy:
         return self.action_scale * (self.weights @ ((obs - self.mean) / self.std))
 
     @classmethod
-    def zero(cls, action_scale: float = 3e-4) -> LinearPolicy:
+    def zero(cls, action_scale: float = 0.01) -> LinearPolicy:
         """The do-nothing policy: the reference every learned policy must beat."""
         return cls(jnp.zeros((ACTION_SIZE, OBS_SIZE)), jnp.zeros(OBS_SIZE), jnp.ones(OBS_SIZE), action_scale)
 

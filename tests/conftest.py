@@ -3,7 +3,7 @@
 XLA compiles each distinct jitted function (and each distinct input shape) in ~10-20 s on this machine, so
 the suite compiles only a handful and reuses them:
 
-- `reset_batch`: `jit(vmap(env.reset))` of the default environment, always called with `BATCH` rngs;
+- `reset_batch`: `jit(vmap(env.reset))` of the shared environment (`env`), always called with `BATCH` rngs;
 - `rollout`: `jit(vmap(scan(env.step)))` over `STEPS` control steps, always called with `BATCH` states;
 - `observe_batch`: `jit(vmap(env.observe))`, to refresh the observation of edited start states (small);
 - `mjx_forward`: `jit(mjx.forward)`, always called on `mjx.put_data` of a native MjData;
@@ -135,8 +135,10 @@ def edit_start(
 
 @pytest.fixture(scope="session")
 def env() -> HopperEnv:
-    """The default environment (paper parameters, 1000 Hz control)."""
-    e = HopperEnv()
+    """The paper's environment (1000 Hz control, heading-axis observation) with "change" actions: the
+    shared rollouts below drive the motors with per-step slews and bang-bang changes, the way the
+    physics tests need them moved (to both rest-length limits, at the motor's speed)."""
+    e = HopperEnv(EnvParams(action_meaning="change"))
     # The tests index qpos / qvel directly: frame free joint first, then the leg's.
     m = e.mj_model
     assert list(m.jnt_qposadr) == [0, 7] and list(m.jnt_dofadr) == [0, 6]

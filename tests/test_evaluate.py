@@ -154,7 +154,7 @@ def test_long_run_is_traced_at_a_reduced_rate(evaluator: ev.Evaluator, outputs) 
     np.testing.assert_allclose(trace["t_s"], np.arange(count + 1) * every_s, atol=1e-9)
     meta = json.loads((out / "long.json").read_text())
     assert meta["records_per_episode"] == count + 1
-    names = ("leg_tilt_deg", "frame_tilt_deg", "obs", "qpos", "act")
+    names = ("leg_tilt_deg", "frame_tilt_deg", "yaw_deg", "obs", "qpos", "act")
     assert meta["recorded_bytes"] == sum(trace[k].nbytes for k in names)
     for e, row in enumerate(tables["long"]):
         assert 0.0 <= row["length_s"] <= HORIZON * 1e-3 and row["stays_up"] == (row["length_s"] >= 1.0)
@@ -200,11 +200,11 @@ def test_cli_evaluate(outputs, tmp_path: Path, capsys: pytest.CaptureFixture[str
     """The command reads the policy's task from its file; with the module's horizon it reuses the
     compiled frames trace. Bad input exits 2 naming the problem, before anything is simulated."""
     path = tmp_path / "policy.npz"
-    save_policy(path, _policy(), to_dict(TrainConfig()), {})
+    save_policy(path, _policy(), to_dict(dataclasses.replace(TrainConfig(), env=PARAMS)), {})
     out = tmp_path / "out"
     args = ["evaluate", "--policy", str(path), "--experiment", "frames", "--out", str(out)]
     assert cli.main([*args, "--horizon-steps", str(HORIZON)]) == 0
-    assert "frames:" in capsys.readouterr().out
+    assert "frames (mjx):" in capsys.readouterr().out
     assert _read_csv(out / "frames.csv") == _read_csv(outputs[0] / "frames.csv")
     assert cli.main([*args, "--episodes", "0"]) == 2
     assert "--episodes" in capsys.readouterr().err

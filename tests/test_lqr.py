@@ -93,10 +93,10 @@ def test_command_ignores_position_heading_and_leg_spin(
     np.testing.assert_allclose(controller.native_velocity(moved, moved_vel, act), reference, atol=1e-9)
 
 
-def test_jitted_action_matches_native(
+def test_jitted_target_matches_native(
     model: mujoco.MjModel, controller: LQRController, env: HopperEnv
 ) -> None:
-    """`env` is the default environment (conftest), the one `model` is loaded for."""
+    """`env` is the shared environment (conftest), of the model `model` is loaded from."""
     period = env.action_repeat * env.dt
     qpos, qvel = _perturbed_stance(model, seed=11, rate=0.005)
     qpos = _tilted(model, qpos, np.array([4e-4, -3e-4, 0.5]))  # the 0.5 rad about z tests the heading
@@ -105,7 +105,7 @@ def test_jitted_action_matches_native(
     state = env.reset(jax.random.PRNGKey(0), 0.0)
     f32 = [jnp.asarray(v, jnp.float32) for v in (qpos, qvel, act)]
     state = dataclasses.replace(state, data=state.data.replace(qpos=f32[0], qvel=f32[1], act=f32[2]))
-    got = np.asarray(jax.jit(controller.action, static_argnums=1)(state, period))
+    got = np.asarray(jax.jit(controller.target, static_argnums=1)(state, period)) - np.asarray(f32[2])
 
     want = controller.native_velocity(*(np.asarray(v, np.float64) for v in f32)) * period
     assert np.all(np.abs(want) < 0.99 * controller.speed_limit * period)  # compare the law, not the clip

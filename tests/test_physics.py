@@ -243,7 +243,8 @@ def test_pretension_at_start(env: HopperEnv, drop_run: Run, mjx_forward: Callabl
 
 def _native_trajectory(env: HopperEnv, run: Run, row: int) -> tuple[np.ndarray, np.ndarray]:
     """The same start and action sequence on native MuJoCo (float64, mj_step), applying the env's control
-    law: target = clip(rest length + clip(action), limits), ctrl = (target - rest length) / dt."""
+    law: target = clip(starting rest length + action, limits) for "target" actions, clip(rest length +
+    clip(action), limits) for "change" actions; ctrl = (target - rest length) / dt."""
     m = env.mj_model
     d = mujoco.MjData(m)
     d.qpos[:] = np.asarray(run.start.data.qpos[row], np.float64)
@@ -253,7 +254,10 @@ def _native_trajectory(env: HopperEnv, run: Run, row: int) -> tuple[np.ndarray, 
     limit = env.params.action_limit
     qpos, act = [], []
     for action in run.actions[row]:
-        target = np.clip(d.act + np.clip(action, -limit, limit), lo, hi)
+        if env.params.action_meaning == "change":
+            target = np.clip(d.act + np.clip(action, -limit, limit), lo, hi)
+        else:
+            target = np.clip(m.key("drop").act + action, lo, hi)
         d.ctrl[:] = (target - d.act) / m.opt.timestep
         mujoco.mj_step(m, d)
         qpos.append(d.qpos.copy())
