@@ -4,7 +4,8 @@ Claims (paper Sec. V): the 1 m drop is stood; the policy trained at 1000 Hz stil
 500 Hz and "in most cases" at 200 Hz, its target held between decisions; it stands "up to ten minutes".
 Each condition is `--episodes` seeded 1 m drops (the 10-minute stand: `--long-episodes`), the same
 seeds on both engines; success rates come with 95% Wilson intervals. Every table and figure of the
-experiments (`frequency` with holds 1, 2, 5 and `long`) is written under `--out/<engine>/`.
+experiments (`frequency` with holds 1, 2, 5 and `long`) is written under `--out/<engine>/`, and the
+table (`--out/claims.md`) is read back from them.
 
 Usage: python experiments/paper_claims.py --policy policies/paper.npz --out results/paper_claims
        [--episodes 100] [--long-episodes 20] [--seed 0] [--engines mjx native]
@@ -14,6 +15,7 @@ Usage: python experiments/paper_claims.py --policy policies/paper.npz --out resu
 from __future__ import annotations
 
 import argparse
+import csv
 import dataclasses
 import json
 import time
@@ -22,8 +24,29 @@ from pathlib import Path
 HOLDS = (1, 2, 5)  # 1000, 500, 200 Hz
 
 
-def _cell(row: dict) -> str:
-    return f"{row['success']:.0%} [{row['success_ci95_low']:.0%}, {row['success_ci95_high']:.0%}]"
+def _cell(successes: int, n: int) -> str:
+    from hopper_mjx.evaluate import wilson_interval
+
+    low, high = wilson_interval(successes, n)
+    return f"{successes}/{n} = {successes / n:.0%} [{low:.0%}, {high:.0%}]"
+
+
+def _column(folder: Path) -> dict[str, str]:
+    """One engine's column, read back from the experiments' tables in `folder`."""
+    column = {}
+    with open(folder / "frequency.csv") as f:
+        for row in csv.DictReader(f):
+            if row["controller"] == "policy":
+                n = json.loads((folder / "frequency.json").read_text())["episodes"]
+                up = round(float(row["success"]) * n)
+                column[f"{float(row['control_hz']):g} Hz, target held"] = _cell(up, n)
+    with open(folder / "long.csv") as f:
+        stands = list(csv.DictReader(f))
+    up = [r for r in stands if r["stays_up"] == "True"]
+    column["10 minutes"] = _cell(len(up), len(stands))
+    yaw = [abs(float(r["final_yaw_deg"])) for r in up]
+    column["largest yaw after 10 minutes (deg)"] = f"{max(yaw):.1f}" if yaw else "-"
+    return column
 
 
 def main() -> None:
@@ -33,7 +56,13 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--long-episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--engines", nargs="+", choices=("mjx", "native"), default=("mjx", "native"))
+    parser.add_argument(
+        "--engines",
+        nargs="*",
+        choices=("mjx", "native"),
+        default=("mjx", "native"),
+        help="engines to run (none: only rebuild the table from the results already in --out)",
+    )
     args = parser.parse_args()
 
     import jax
@@ -47,44 +76,34 @@ def main() -> None:
 
     policy, raw = load_policy(args.policy)
     params = from_dict(raw).env
-    table: dict[str, dict[str, str]] = {}
     for engine in args.engines:
         out = Path(args.out) / engine
         t0 = time.perf_counter()
-        rates = ev.frequency_experiment(
+        ev.frequency_experiment(
             ev.build_evaluator(params, engine), policy, out, args.episodes, args.seed, HOLDS
         )
         rates_s = time.perf_counter() - t0
         long_params = dataclasses.replace(params, horizon_steps=ev.LONG_HORIZON_STEPS)
         t0 = time.perf_counter()
-        stands = ev.long_experiment(
+        ev.long_experiment(
             ev.build_evaluator(long_params, engine), policy, out, args.long_episodes, args.seed
         )
-        long_s = time.perf_counter() - t0
-        column = {}
-        for row in rates:
-            if row["controller"] == "policy":
-                column[f"{row['control_hz']:g} Hz, target held ({args.episodes} drops)"] = _cell(row)
-        up = sum(r["stays_up"] for r in stands)
-        low, high = ev.wilson_interval(up, len(stands))
-        column[f"10 minutes ({args.long_episodes} drops)"] = f"{up / len(stands):.0%} [{low:.0%}, {high:.0%}]"
-        yaw = [abs(r["final_yaw_deg"]) for r in stands if r["stays_up"]]
-        column["largest yaw at 10 min (deg)"] = f"{max(yaw):.1f}" if yaw else "-"
-        column["wall-clock (s)"] = f"{rates_s:.0f} + {long_s:.0f}"
-        table[engine] = column
-        print(f"{engine}: rates {rates_s:.0f} s, long stand {long_s:.0f} s", flush=True)
+        print(f"{engine}: rates {rates_s:.0f} s, long stand {time.perf_counter() - t0:.0f} s", flush=True)
 
+    table = {
+        e: _column(Path(args.out) / e)
+        for e in ("mjx", "native")
+        if (Path(args.out) / e / "long.csv").exists()
+    }
     rows = list(next(iter(table.values())))
     lines = [
-        "| condition | " + " | ".join(table) + " |",
+        "| condition (1 m drops) | " + " | ".join(table) + " |",
         "|---|" + "---|" * len(table),
-        *(f"| {r} | " + " | ".join(table[e][r] for e in table) + " |" for r in rows),
+        *(f"| {r} | " + " | ".join(table[e].get(r, "") for e in table) + " |" for r in rows),
     ]
     text = "\n".join(lines)
     print(text)
-    Path(args.out).mkdir(parents=True, exist_ok=True)
     (Path(args.out) / "claims.md").write_text(text + "\n")
-    (Path(args.out) / "claims.json").write_text(json.dumps({"seed": args.seed, **table}, indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import functools
+import math
 import multiprocessing
 from typing import Any
 
@@ -23,7 +24,7 @@ import mujoco
 import numpy as np
 
 from hopper_mjx.distributed import available_cores
-from hopper_mjx.env import EnvParams, HopperEnv, HopperTask
+from hopper_mjx.env import NODE_SITES, EnvParams, HopperEnv, HopperTask
 from hopper_mjx.lqr import LQRController, design_lqr
 from hopper_mjx.policy import LinearPolicy
 
@@ -58,6 +59,39 @@ class EpisodeSpec:
     hold: int
     every: int = 0
     count: int = 0
+
+
+class NativeObserver:
+    """The observation of a native `MjData`, by MuJoCo's own kinematics: site positions after
+    `mj_kinematics`, site velocities by `mj_objectVelocity` after `mj_comPos` / `mj_comVel`, the
+    heading from the frame's `xmat`. The same quantities as `HopperTask.observation` (which
+    `test_native` checks against MJX along a trajectory, like this), at a tenth of its numpy cost:
+    in a Python loop over steps, that path's small-array operations took about 200 us per step."""
+
+    def __init__(self, task: HopperTask):
+        m = self.model = task.mj_model
+        self.heading = task.params.observation_frame == "heading"
+        self.frame = m.body("frame").id
+        self.sites = [m.site(name).id for name in NODE_SITES]
+        self._velocity = np.zeros(6)
+
+    def __call__(self, d: mujoco.MjData) -> np.ndarray:
+        m = self.model
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
+        rel = d.site_xpos[self.sites] - d.xipos[self.frame]
+        vel = np.empty((len(self.sites), 3))
+        for i, site in enumerate(self.sites):
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, site, self._velocity, 0)
+            vel[i] = self._velocity[3:]
+        if self.heading:
+            frame = d.xmat[self.frame]  # row-major 3x3: [0] is xx, [3] is yx
+            yaw = math.atan2(frame[3], frame[0])
+            c, s = math.cos(yaw), math.sin(yaw)
+            unturn = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+            rel, vel = rel @ unturn.T, vel @ unturn.T
+        return np.concatenate([d.act, rel.ravel(), vel.ravel()])
 
 
 def probe(task: HopperTask, qpos: np.ndarray, act: np.ndarray, obs: np.ndarray) -> dict[str, Any]:
@@ -110,15 +144,20 @@ def control_step(
 
 
 def run_episode(
-    task: HopperTask, policy: NativePolicy, spec: EpisodeSpec, horizon_steps: int
+    task: HopperTask,
+    policy: NativePolicy,
+    spec: EpisodeSpec,
+    horizon_steps: int,
+    observe: NativeObserver | None = None,
 ) -> tuple[int, dict[str, np.ndarray] | None]:
     """(simulation steps upright, trace or None) of one episode. Every `hold` control steps the
     controller decides a target, held until the next decision; a non-finite action ends the episode,
     as does, when traced, its last record."""
+    observe = observe or NativeObserver(task)
     d = mujoco.MjData(task.mj_model)
     d.qpos[:], d.qvel[:], d.act[:] = spec.qpos, spec.qvel, task.act0
     target = task.act0.copy()
-    obs = task.observation(d.qpos, d.qvel, d.act, np)
+    obs = observe(d)
     records = [probe(task, d.qpos, d.act, obs)] if spec.every else []
     steps, control, alive = 0, 0, True
     while alive and not (spec.every and len(records) > spec.count):
@@ -129,7 +168,7 @@ def run_episode(
             target = task.target(d.act, action, np)
         steps, alive = control_step(task, d, target, steps, horizon_steps)
         control += 1
-        obs = task.observation(d.qpos, d.qvel, d.act, np)
+        obs = observe(d)
         if spec.every and control % spec.every == 0:
             records.append(probe(task, d.qpos, d.act, obs))
     if not spec.every:
@@ -143,10 +182,11 @@ _WORKER: dict[str, Any] = {}
 
 def _init_worker(params: EnvParams) -> None:
     _WORKER["task"] = HopperTask(params)
+    _WORKER["observe"] = NativeObserver(_WORKER["task"])
 
 
 def _run(args: tuple[NativePolicy, EpisodeSpec, int]) -> tuple[int, dict[str, np.ndarray] | None]:
-    return run_episode(_WORKER["task"], *args)
+    return run_episode(_WORKER["task"], *args, observe=_WORKER["observe"])
 
 
 class NativeEvaluator:

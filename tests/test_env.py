@@ -398,12 +398,12 @@ def test_heading_observation_does_not_change_when_the_whole_robot_turns(drop_run
     heading = HopperTask(EnvParams(observation_frame="heading"))
     world = HopperTask(EnvParams(observation_frame="world"))
     a, b = heading.observation(qpos, qvel, act, np), heading.observation(turned_qpos, turned_qvel, act, np)
-    np.testing.assert_allclose(a, b, atol=1e-12)
+    np.testing.assert_allclose(a, b, atol=1e-9)  # the float32 quaternions are unit to 1e-7 only
     a, b = world.observation(qpos, qvel, act, np), world.observation(turned_qpos, turned_qvel, act, np)
     _, pos, vel = _split_obs(a)
     _, turned_pos, turned_vel = _split_obs(b)
-    np.testing.assert_allclose(turned_pos, pos @ turn.T, atol=1e-12)
-    np.testing.assert_allclose(turned_vel, vel @ turn.T, atol=1e-12)
+    np.testing.assert_allclose(turned_pos, pos @ turn.T, atol=1e-9)
+    np.testing.assert_allclose(turned_vel, vel @ turn.T, atol=1e-9)
     assert np.abs(turned_pos - pos).max() > 0.01  # the turn really moves the world-axis vectors
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from hopper_mjx import evaluate as ev
 from hopper_mjx.env import EnvParams, HopperEnv
-from hopper_mjx.native import control_step
+from hopper_mjx.native import NativeObserver, control_step
 from hopper_mjx.policy import LinearPolicy
 
 STEPS = 400  # a 5 cm drop lands at about 0.1 s: the sequence covers the fall, the impact and after
@@ -26,12 +26,14 @@ def _actions(meaning: str) -> np.ndarray:
 @pytest.mark.parametrize("meaning", ["target", "change"])
 def test_native_step_follows_mjx_on_a_fixed_action_sequence(meaning: str) -> None:
     """Observation after every control step, native float64 against MJX float32, while both are
-    upright: equal to float32 round-off grown over 400 steps (measured: 2e-7 m, 5e-6 m/s)."""
+    upright: equal to float32 round-off grown over 400 steps (measured: 2e-7 m, 5e-6 m/s); and the
+    native engine's observer (MuJoCo's kinematics) equal to the shared numpy definition."""
     env = HopperEnv(EnvParams(drop_height=0.05, action_meaning=meaning))
     state = env.reset(jax.random.PRNGKey(3))
     d = mujoco.MjData(env.mj_model)
     d.qpos[:], d.qvel[:], d.act[:] = np.asarray(state.data.qpos), np.asarray(state.data.qvel), env.act0
     step = jax.jit(env.step)
+    observe = NativeObserver(env)
     steps, compared = 0, 0
     for action in _actions(meaning):
         state = step(state, jnp.asarray(action, jnp.float32))
@@ -40,6 +42,7 @@ def test_native_step_follows_mjx_on_a_fixed_action_sequence(meaning: str) -> Non
         if not alive:
             break
         native = env.observation(d.qpos, d.qvel, d.act, np)
+        np.testing.assert_allclose(observe(d), native, atol=1e-12)  # the engine's own kinematics
         mjx_obs = np.asarray(state.obs, np.float64)
         np.testing.assert_allclose(mjx_obs[:26], native[:26], atol=2e-6)  # rest lengths, positions (m)
         np.testing.assert_allclose(mjx_obs[26:], native[26:], atol=5e-5)  # velocities (m/s)
