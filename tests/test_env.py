@@ -387,6 +387,8 @@ def test_heading_observation_does_not_change_when_the_whole_robot_turns(drop_run
     qpos = np.asarray(drop_run.traj.qpos[0, 100], np.float64)
     qvel = np.asarray(drop_run.traj.qvel[0, 100], np.float64)
     act = np.asarray(drop_run.traj.obs[0, 100, :8], np.float64)
+    for qadr in (0, 7):  # unit to float64 precision, so that both turns are exact rotations
+        qpos[qadr + 3 : qadr + 7] /= np.linalg.norm(qpos[qadr + 3 : qadr + 7])
     angle = 0.7
     turn = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
     yaw_quat = np.array([np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
@@ -398,12 +400,12 @@ def test_heading_observation_does_not_change_when_the_whole_robot_turns(drop_run
     heading = HopperTask(EnvParams(observation_frame="heading"))
     world = HopperTask(EnvParams(observation_frame="world"))
     a, b = heading.observation(qpos, qvel, act, np), heading.observation(turned_qpos, turned_qvel, act, np)
-    np.testing.assert_allclose(a, b, atol=1e-9)  # the float32 quaternions are unit to 1e-7 only
+    np.testing.assert_allclose(a, b, atol=1e-12)
     a, b = world.observation(qpos, qvel, act, np), world.observation(turned_qpos, turned_qvel, act, np)
     _, pos, vel = _split_obs(a)
     _, turned_pos, turned_vel = _split_obs(b)
-    np.testing.assert_allclose(turned_pos, pos @ turn.T, atol=1e-9)
-    np.testing.assert_allclose(turned_vel, vel @ turn.T, atol=1e-9)
+    np.testing.assert_allclose(turned_pos, pos @ turn.T, atol=1e-12)
+    np.testing.assert_allclose(turned_vel, vel @ turn.T, atol=1e-12)
     assert np.abs(turned_pos - pos).max() > 0.01  # the turn really moves the world-axis vectors
 
 
