@@ -34,12 +34,14 @@ def _cell(successes: int, n: int) -> str:
 def _column(folder: Path) -> dict[str, str]:
     """One engine's column, read back from the experiments' tables in `folder`."""
     column = {}
+    meta = json.loads((folder / "frequency.json").read_text())
     with open(folder / "frequency.csv") as f:
         for row in csv.DictReader(f):
             if row["controller"] == "policy":
-                n = json.loads((folder / "frequency.json").read_text())["episodes"]
-                up = round(float(row["success"]) * n)
-                column[f"{float(row['control_hz']):g} Hz, target held"] = _cell(up, n)
+                hz = float(row["control_hz"])
+                label = "(the trained rate)" if hz == meta["control_frequency_hz"] else "target held"
+                up = round(float(row["success"]) * meta["episodes"])
+                column[f"{hz:g} Hz, {label}".replace(", (", " (")] = _cell(up, meta["episodes"])
     with open(folder / "long.csv") as f:
         stands = list(csv.DictReader(f))
     up = [r for r in stands if r["stays_up"] == "True"]
