@@ -306,18 +306,20 @@ class HopperTask:
         leg = qpos[self.leg_qadr + 3 : self.leg_qadr + 7]
         w, x, y, z = qpos[self.frame_qadr + 3 : self.frame_qadr + 7]
         tilt = 2.0 * xp.arcsin(xp.minimum(xp.linalg.norm(leg[1:3]) / xp.linalg.norm(leg), 1.0))
-        edge = xp.maximum(xp.abs(2 * (x * z - w * y)), xp.abs(2 * (y * z + w * x)))
-        elevation = xp.arcsin(xp.clip(edge, 0.0, 1.0))
+        elevation = xp.arcsin(xp.clip(self._frame_edge(qpos, xp), 0.0, 1.0))
         return tilt, elevation, xp.arctan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+
+    def _frame_edge(self, qpos: jax.Array, xp: Any) -> jax.Array:
+        """Sine of the larger frame-edge elevation: the zx and zy entries of the frame's rotation."""
+        w, x, y, z = qpos[self.frame_qadr + 3 : self.frame_qadr + 7]
+        return xp.maximum(xp.abs(2 * (x * z - w * y)), xp.abs(2 * (y * z + w * x)))
 
     def upright(self, qpos: jax.Array, xp: Any = jnp) -> jax.Array:
         """Within both tilt limits: the leg's axis (its rotation's zz entry, 1 - 2(x^2 + y^2)) and both
         frame edges (the zx and zy entries), read off the quaternions directly."""
         _, x, y, _ = qpos[self.leg_qadr + 3 : self.leg_qadr + 7]
-        w, fx, fy, fz = qpos[self.frame_qadr + 3 : self.frame_qadr + 7]
         leg_ok = 1 - 2 * (x * x + y * y) >= self._cos_leg_limit
-        edge = xp.maximum(xp.abs(2 * (fx * fz - w * fy)), xp.abs(2 * (fy * fz + w * fx)))
-        return leg_ok & (edge <= self._sin_frame_limit)
+        return leg_ok & (self._frame_edge(qpos, xp) <= self._sin_frame_limit)
 
     def sane(self, qpos: jax.Array, qvel: jax.Array, xp: Any = jnp) -> jax.Array:
         """False once the simulation has blown up (NaN compares False, so it fails too)."""
@@ -354,10 +356,8 @@ class HopperEnv(HopperTask):
         return self.observation(data.qpos, data.qvel, data.act)
 
     def tilts(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
-        """(leg tilt from vertical, largest frame-edge elevation), both in radians."""
-        (_, fr, _, _), (_, lr, _, _) = self._bodies(data.qpos, data.qvel)
-        leg = jnp.arccos(jnp.clip(lr[2, 2], -1.0, 1.0))
-        frame = jnp.arcsin(jnp.clip(jnp.maximum(jnp.abs(fr[2, 0]), jnp.abs(fr[2, 1])), 0.0, 1.0))
+        """(leg tilt from vertical, largest frame-edge elevation), both in radians (see `angles`)."""
+        leg, frame, _ = self.angles(data.qpos)
         return leg, frame
 
     def reset(

@@ -1,13 +1,15 @@
 """The evaluator's second engine: the same episodes on native MuJoCo C in float64.
 
 A result that holds only in MJX could live off float32 round-off or an MJX artefact; this engine runs
-the same MJCF with `mujoco.mj_step` in double precision, with the observation, action, hold and
-termination computed by the same `HopperTask` functions on numpy, from the same seeded starts (drawn by
-the MJX environment's `reset` and cast to float64). `NativeEvaluator` answers the MJX `Evaluator`'s
+the same MJCF with `mujoco.mj_step` in double precision, with the action, hold and termination
+computed by the same `HopperTask` functions on numpy and the observation by MuJoCo's kinematics
+(`NativeObserver`, checked against `HopperTask.observation`), from the same seeded starts (drawn by the
+MJX environment's `reset` and cast to float64). `NativeEvaluator` answers the MJX `Evaluator`'s
 `lengths` and `trace`, so every experiment of `hopper_mjx.evaluate` runs on either engine.
 
 Episodes run one per task in worker processes (spawned: they import no JAX backend), as many as the
-cores this process may use; a Python loop over `mj_step` costs about 20-40 us per 1 ms step.
+cores this process may use; the Python loop costs about 70 us per 1 ms step (36 us of it the
+observation), measured here with other jobs on the cores.
 """
 
 from __future__ import annotations
@@ -196,7 +198,6 @@ class NativeEvaluator:
 
     def __init__(self, env: HopperEnv, workers: int | None = None):
         self.env = env
-        self.task = HopperTask(env.params)
         self.workers = workers or available_cores()
         self._starts = jax.jit(jax.vmap(env.reset))
 
