@@ -13,6 +13,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -24,6 +25,41 @@ from hopper_mjx.train import RunError, TrainingInterrupted
 
 class UsageError(Exception):
     """Bad input from the user: reported in one line, exit code 2."""
+
+
+CACHE_ENV = "HOPPER_MJX_CACHE"
+"""Environment variable naming the compilation cache folder; `off` disables the cache."""
+
+QUIET_COLLECTIVES = "--xla_cpu_collective_call_warn_stuck_timeout_seconds=86400"
+"""Each CPU device runs its own episode loop, so at the end of a rollout one device may wait for
+another for a minute; XLA would print a "may be stuck" error every 10 s of such a wait."""
+
+
+def compilation_cache_dir() -> Path | None:
+    """Where compiled programs are kept between runs: `$HOPPER_MJX_CACHE`, else
+    `$XDG_CACHE_HOME/hopper-mjx/xla` (`~/.cache/hopper-mjx/xla`); None when set to `off`."""
+    named = os.environ.get(CACHE_ENV)
+    if named == "off":
+        return None
+    if named:
+        return Path(named)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "hopper-mjx" / "xla"
+
+
+def _prepare_jax() -> None:
+    """Before JAX starts: JAX's persistent compilation cache, so that a second run of the same shapes
+    skips XLA's compile (tens of seconds for an ARS iteration), and no stuck-collective warnings."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "collective_call_warn_stuck" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {QUIET_COLLECTIVES}".strip()
+    folder = compilation_cache_dir()
+    if folder is None:
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def _configure_devices(num_devices: int | str) -> None:
@@ -315,6 +351,7 @@ def _resume_hint(args: argparse.Namespace) -> str:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _show_warnings()
+    _prepare_jax()
     try:
         args.func(args)
     except config_lib.ConfigError as err:

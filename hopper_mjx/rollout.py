@@ -23,13 +23,20 @@ Policy = Callable[[jax.Array, State], jax.Array]
 """(per-row parameters, env state) -> action."""
 
 
+GROUP_SIZES = (16, 4, 1)
+"""Batch sizes the live episodes are stepped in, largest first (the last must be 1, so that every live
+episode is stepped and none twice). On this 2-core CPU one vmapped MJX step costs about 170 us for
+1 row, 365 us for 4 and 560 us for 8 or 16 (per-op overhead dominates below 16 rows), so a live batch
+of 16 costs what 8 does and 5 live rows run as 4 + 1. A GPU wants its own ladder, e.g. (1024, 64, 4, 1).
+Each size is one more compiled copy of the step in every jitted rollout."""
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
 class RolloutStats:
     """Per-rollout lengths (the return: +1 per upright step) and numerical-fault flags, the simulation
-    steps each device computed (its batch times the steps its loop ran, episodes that had ended
-    included), and the statistics of the states visited: per rollout from `rollout`, summed over the
-    batch by `simulate`."""
+    steps each device computed (live episodes only, in whole loops of chunk steps), and the statistics
+    of the states visited: per rollout from `rollout`, summed over the batch by `simulate`."""
 
     lengths: jax.Array
     diverged: jax.Array
@@ -37,6 +44,102 @@ class RolloutStats:
     obs_count: jax.Array
     obs_sum: jax.Array
     obs_sumsq: jax.Array
+
+
+def _run(
+    env: HopperEnv,
+    policy: Policy,
+    params,
+    state0: State,
+    stats_centre: jax.Array,
+    loop_steps: int,
+    max_loops: int,
+    group_sizes: tuple[int, ...],
+    probe: Callable[[State], Any] | None = None,
+) -> tuple[State, tuple[jax.Array, jax.Array, jax.Array], jax.Array, Any]:
+    """The one episode loop behind `rollout` and `record`: (final states, per-row observation count /
+    sum / sum of squares around `stats_centre`, steps computed, probe records or None).
+
+    Each pass of a `lax.while_loop` first sorts the rows so the live ones come first (compaction), then
+    steps only those, `loop_steps` control steps at a time, in slices of `group_sizes` (a live batch of
+    21 runs as 16 + 4 + 1), and stops once every row has ended or after `max_loops` passes. Done rows
+    are never stepped again, so computed steps follow the live episodes instead of the longest one;
+    each row's own arithmetic is the same as in a full batch. Sums skip done and non-finite states.
+    `probe(state)` (one row) is stored for every row at the start and after each pass, in the rows'
+    original order: records of shape (row, max_loops + 1, ...); a row that has ended repeats its final
+    state, and passes after the last live row ended stay zero.
+    """
+    if group_sizes[-1] != 1 or list(group_sizes) != sorted(set(group_sizes), reverse=True):
+        raise ValueError(f"group_sizes must be distinct, largest first, ending in 1: {group_sizes}")
+    n = state0.steps.shape[0]
+    step = jax.vmap(lambda p, s: env.step(s, policy(p, s)))
+
+    def advance(p, state, acc):
+        def one(carry, _):
+            state, (count, total, total_sq) = carry
+            state = step(p, state)
+            centred = state.obs - stats_centre
+            use = (~state.done)[:, None] & jnp.all(jnp.isfinite(centred), axis=1, keepdims=True)
+            centred = jnp.where(use, centred, 0.0)
+            return (state, (count + use[:, 0], total + centred, total_sq + centred**2)), None
+
+        (state, acc), _ = jax.lax.scan(one, (state, acc), None, length=loop_steps)
+        return state, acc
+
+    def step_live(p, state, acc, live):
+        start = jnp.zeros((), jnp.int32)
+        for size in (s for s in group_sizes if s <= n):
+
+            def group(g, carry, size=size, start=start):
+                state, acc = carry
+                at = start + g * size
+                part = jax.tree_util.tree_map(
+                    lambda x: jax.lax.dynamic_slice_in_dim(x, at, size), (p, state, acc)
+                )
+                stepped = advance(*part)
+                return jax.tree_util.tree_map(
+                    lambda x, y: jax.lax.dynamic_update_slice_in_dim(x, y, at, 0),
+                    (state, acc),
+                    stepped,
+                )
+
+            state, acc = jax.lax.fori_loop(0, (live - start) // size, group, (state, acc))
+            start = start + (live - start) // size * size
+        return state, acc
+
+    def records_at(buf, i, rows, state):
+        if probe is None:
+            return buf
+        return jax.tree_util.tree_map(lambda b, x: b.at[rows, i].set(x), buf, jax.vmap(probe)(state))
+
+    def cond(loop):
+        i, _, _, state, *_ = loop
+        return (i < max_loops) & jnp.any(~state.done)
+
+    def body(loop):
+        i, rows, p, state, acc, computed, buf = loop
+        order = jnp.argsort(state.done, stable=True)
+        rows, p, state, acc = jax.tree_util.tree_map(lambda x: x[order], (rows, p, state, acc))
+        live = jnp.sum(~state.done, dtype=jnp.int32)
+        state, acc = step_live(p, state, acc, live)
+        computed = computed + live * loop_steps * env.action_repeat
+        return i + 1, rows, p, state, acc, computed, records_at(buf, i + 1, rows, state)
+
+    zeros = jnp.zeros((n, env.observation_size))
+    buf0 = None
+    if probe is not None:
+        first = jax.vmap(probe)(state0)
+        buf0 = jax.tree_util.tree_map(
+            lambda x: jnp.zeros((n, max_loops + 1, *x.shape[1:]), x.dtype).at[:, 0].set(x), first
+        )
+    rows0 = jnp.arange(n)
+    loop0 = (jnp.zeros((), jnp.int32), rows0, params, state0, (jnp.zeros(n), zeros, zeros))
+    _, rows, _, state, acc, computed, buf = jax.lax.while_loop(
+        cond, body, (*loop0, jnp.zeros((), jnp.int32), buf0)
+    )
+    original = jnp.argsort(rows)
+    state, acc = jax.tree_util.tree_map(lambda x: x[original], (state, acc))
+    return state, acc, computed, buf
 
 
 def rollout(
@@ -50,42 +153,24 @@ def rollout(
     max_control_steps: int,
     chunk: int,
     perturbation_scales: jax.Array | None = None,
+    group_sizes: tuple[int, ...] = GROUP_SIZES,
 ) -> RolloutStats:
-    """Simulate a batch of episodes (one per row of `params`/`rngs`/`heights`) until all have ended.
-
-    Steps in chunks of `chunk` control steps inside a `lax.while_loop`, so a batch whose episodes all
-    fall at 0.5 s costs 0.5 s of simulation. Rows with `valid` False (padding) start as done: they cost
-    nothing and add no statistics. Observation sums are taken around `stats_centre` (the current running
-    mean) to keep float32 sums of squares accurate; non-finite states are excluded.
-    `perturbation_scales` (one per row, None: all 1) scale each row's start perturbation (`env.reset`).
+    """Simulate a batch of episodes (one per row of `params`/`rngs`/`heights`) until all have ended,
+    `chunk` control steps per pass of `_run`'s loop, so a batch whose episodes all fall at 0.5 s costs
+    0.5 s of simulation. Rows with `valid` False (padding) start as done: they cost nothing and add no
+    statistics. Observation sums are taken around `stats_centre` (the current running mean) to keep
+    float32 sums of squares accurate. `perturbation_scales` (one per row, None: all 1) scale each
+    row's start perturbation (`env.reset`).
     """
-    step = jax.vmap(lambda p, s: env.step(s, policy(p, s)))
-
-    def chunk_body(carry, _):
-        state, count, total, total_sq = carry
-        state = step(params, state)
-        centred = state.obs - stats_centre
-        use = (~state.done)[:, None] & jnp.all(jnp.isfinite(centred), axis=1, keepdims=True)
-        centred = jnp.where(use, centred, 0.0)
-        return (state, count + use[:, 0], total + centred, total_sq + centred**2), None
-
-    def cond(loop):
-        t, (state, *_) = loop
-        return (t < max_control_steps) & jnp.any(~state.done)
-
-    def body(loop):
-        t, carry = loop
-        carry, _ = jax.lax.scan(chunk_body, carry, None, length=chunk)
-        return t + chunk, carry
-
     state0 = _start(env, rngs, heights, valid, perturbation_scales)
-    zeros = jnp.zeros((rngs.shape[0], env.observation_size))
-    carry0 = (state0, jnp.zeros(rngs.shape[0]), zeros, zeros)
-    t, (state, count, total, total_sq) = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), carry0))
+    loops = max_control_steps // chunk
+    state, (count, total, total_sq), computed, _ = _run(
+        env, policy, params, state0, stats_centre, chunk, loops, group_sizes
+    )
     return RolloutStats(
         lengths=state.steps,
         diverged=state.diverged,
-        computed_steps=(t * env.action_repeat * rngs.shape[0])[None],
+        computed_steps=computed[None],
         obs_count=count,
         obs_sum=total,
         obs_sumsq=total_sq,
@@ -198,28 +283,12 @@ def record(
     """
     n = rngs.shape[0]
     padded = pad_to(n, mesh.devices.size)
-    step = jax.vmap(lambda p, s: env.step(s, policy(p, s)))
-    probe_rows = jax.vmap(probe)
 
     def local(p, r, h, v):
         state0 = _start(env, r, h, v, None)
-        first = probe_rows(state0)
-        buffer = jax.tree_util.tree_map(
-            lambda x: jnp.zeros((x.shape[0], count + 1, *x.shape[1:]), x.dtype).at[:, 0].set(x), first
-        )
-
-        def cond(loop):
-            i, state, _ = loop
-            return (i < count) & jnp.any(~state.done)
-
-        def body(loop):
-            i, state, buf = loop
-            state, _ = jax.lax.scan(lambda s, _: (step(p, s), None), state, None, length=every)
-            buf = jax.tree_util.tree_map(lambda b, x: b.at[:, i + 1].set(x), buf, probe_rows(state))
-            return i + 1, state, buf
-
-        _, state, buf = jax.lax.while_loop(cond, body, (jnp.zeros((), jnp.int32), state0, buffer))
-        return state.steps, buf
+        zero = jnp.zeros(env.observation_size)
+        state, _, _, records = _run(env, policy, p, state0, zero, every, count, GROUP_SIZES, probe)
+        return state.steps, records
 
     batch = PartitionSpec(mesh.axis_names[0])
     sharded = jax.shard_map(

@@ -1,0 +1,67 @@
+"""The compacting episode loop against a plain one that steps every row to the end.
+
+A batch whose episodes end at very different times (drop heights from 2 cm to 1 m, a third of the rows
+acting with random gains, some reaching the horizon): compaction must give the same episodes (lengths,
+fault flags, the states counted), the same observation sums up to float32 rounding, and compute only
+the steps of live episodes, each rounded up to whole chunks.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from hopper_mjx.env import EnvParams, HopperEnv
+from hopper_mjx.rollout import device_mesh, simulate
+
+ROWS, HORIZON, CHUNK = 9, 600, 50
+
+
+@pytest.fixture(scope="module")
+def batch():
+    env = HopperEnv(EnvParams(horizon_steps=HORIZON, action_meaning="change"))
+    gains = 0.02 * jax.random.normal(jax.random.PRNGKey(3), (ROWS, env.action_size, env.observation_size))
+    gains = gains * (jnp.arange(ROWS) % 3 == 0)[:, None, None]
+    rngs = jax.random.split(jax.random.PRNGKey(1), ROWS)
+    heights = jnp.linspace(0.02, 1.0, ROWS)
+    centre = jnp.full(env.observation_size, 0.01)
+    return env, gains, rngs, heights, centre
+
+
+def _policy(p: jax.Array, state) -> jax.Array:
+    return p @ state.obs
+
+
+def test_compaction_keeps_every_episode_and_computes_only_live_steps(batch):
+    env, gains, rngs, heights, centre = batch
+
+    def plain(p, r, h):
+        def step(s, _):
+            s = jax.vmap(lambda pi, si: env.step(si, _policy(pi, si)))(p, s)
+            return s, (s.obs, s.done)
+
+        s0 = jax.vmap(env.reset)(r, h, jnp.ones_like(h))
+        return jax.lax.scan(step, s0, None, length=HORIZON)
+
+    final, (obs, done) = jax.device_get(jax.jit(plain)(gains, rngs, heights))
+    out = jax.device_get(
+        jax.jit(lambda p, r, h: simulate(device_mesh(1), env, _policy, p, r, h, centre, HORIZON, CHUNK))(
+            gains, rngs, heights
+        )
+    )
+    lengths = np.asarray(final.steps)
+    assert lengths.max() == HORIZON and lengths.min() < HORIZON / 4  # the spread the test is about
+    np.testing.assert_array_equal(out.lengths, lengths)
+    np.testing.assert_array_equal(out.diverged, final.diverged)
+
+    use = ~np.asarray(done)  # (row, step): the states an episode visited while upright
+    centred = np.asarray(obs, np.float64) - np.asarray(centre, np.float64)
+    assert int(out.obs_count) == use.sum()
+    np.testing.assert_allclose(out.obs_sum, (centred * use[..., None]).sum((0, 1)), rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(out.obs_sumsq, (centred**2 * use[..., None]).sum((0, 1)), rtol=1e-4)
+
+    # The loop passes each episode was live at: a fall ends one step after the last upright one.
+    chunks = -(-(lengths + (lengths < HORIZON)) // CHUNK)
+    assert int(out.computed_steps.sum()) == (chunks * CHUNK * env.action_repeat).sum()
