@@ -250,12 +250,14 @@ def _cmd_export(args: argparse.Namespace) -> None:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> None:
-    from hopper_mjx.sweep import plan, run_sweep
+    from hopper_mjx.sweep import parse_shard, plan, run_sweep
 
     runs, _ = plan(args.sweep)
+    index, count = parse_shard(args.shard)
     if args.dry_run:
-        for name, _, _ in runs:
-            print(Path(args.out) / name)
+        for i, (name, _, _) in enumerate(runs):
+            if i % count == index:
+                print(Path(args.out) / name)
         return
     if any(cfg.distributed for _, _, cfg in runs):
         raise UsageError(f"{args.sweep}: a sweep runs in one process; `distributed` is for `train`")
@@ -267,8 +269,9 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     def train_with_progress(cfg, out, resume=False):
         return train(cfg, out, resume=resume, progress=Progress())
 
-    table = run_sweep(args.sweep, args.out, train_with_progress)
-    print(f"done: {len(table)} runs; summary in {Path(args.out) / 'summary.md'}")
+    table = run_sweep(args.sweep, args.out, train_with_progress, shard=(index, count))
+    shard = f"shard {index}/{count} done" if count > 1 else "done"
+    print(f"{shard}: {len(table)} of {len(runs)} runs finished; summary in {Path(args.out) / 'summary.md'}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -293,6 +296,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("sweep", help="sweep JSON file (see experiments/sweeps)")
     p.add_argument("--out", required=True, help="folder for the runs and the summary")
     p.add_argument("--dry-run", action="store_true", help="check every run's config, list the runs")
+    p.add_argument(
+        "--shard",
+        metavar="I/N",
+        help="train runs I, I+N, I+2N, ... only (0 <= I < N); default: a SLURM array job's index "
+        "(SLURM_ARRAY_TASK_ID), else the whole sweep",
+    )
     p.set_defaults(func=_cmd_sweep)
     p = sub.add_parser("evaluate", help="run the paper's evaluations of a policy file")
     p.add_argument("--policy", required=True, help="policy file (.npz), e.g. runs/paper/policy_best.npz")

@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hopper_mjx import files
 from hopper_mjx.env import ACTION_SIZE, OBS_SIZE
 
 FORMAT_VERSION = 2
@@ -58,10 +59,19 @@ def save_policy(
     interface: dict[str, Any] | None = None,
 ) -> None:
     """Write atomically (temp file, then rename), so a crash never leaves a half-written policy."""
-    path = Path(path)
-    tmp = path.with_suffix(".tmp.npz")
+    with files.atomic_path(path) as tmp:
+        _write_npz(tmp, policy, config, info, interface)
+
+
+def _write_npz(
+    path: Path,
+    policy: LinearPolicy,
+    config: dict[str, Any],
+    info: dict[str, Any],
+    interface: dict[str, Any] | None,
+) -> None:
     np.savez(
-        tmp,
+        path,
         format_version=np.int64(FORMAT_VERSION),
         weights=np.asarray(policy.weights, np.float32),
         mean=np.asarray(policy.mean, np.float32),
@@ -71,7 +81,6 @@ def save_policy(
         info=np.array(json.dumps(info)),
         interface=np.array(json.dumps(interface or {})),
     )
-    tmp.replace(path)
 
 
 def load_policy(path: str | Path) -> tuple[LinearPolicy, dict[str, Any]]:

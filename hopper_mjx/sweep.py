@@ -12,6 +12,10 @@ policy_final.npz says so) is skipped on restart, an unfinished one is resumed. A
 overrides and seed, e.g. `ars.step_size=0.02,seed=0`; a name longer than a file name may be (`NAME_MAX`
 bytes) keeps its start and ends in a hash of the whole; two runs whose names coincide (a value or seed
 listed twice) would share a folder and fail the sweep. Every error message starts with `sweep`.
+
+On a cluster, an array job splits a sweep: shard I of N (`--shard I/N`, by default the scheduler's array
+index in a SLURM array job) trains runs I, I + N, I + 2N, ... of the planned order; each shard is restartable
+like a whole sweep, and each writes the summary of every run finished so far, its own and the others'.
 """
 
 from __future__ import annotations
@@ -19,13 +23,16 @@ from __future__ import annotations
 import copy
 import csv
 import hashlib
+import io
 import itertools
 import json
 import math
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from hopper_mjx import files
 from hopper_mjx.config import (
     SEED_MAX,
     ConfigError,
@@ -158,44 +165,86 @@ def summarize(rows: list[dict[str, Any]], solved_success: float) -> dict[str, An
     }
 
 
+def parse_shard(spec: str | None, environ: dict[str, str] | None = None) -> tuple[int, int]:
+    """(index, count) from `I/N` (0 <= I < N), else from a SLURM array job (`--array=A-B` gives
+    index SLURM_ARRAY_TASK_ID - A of SLURM_ARRAY_TASK_COUNT), else (0, 1), the whole sweep. Other
+    schedulers: pass `--shard "$INDEX/$COUNT"` from their own variables."""
+    if spec is not None:
+        try:
+            index, count = (int(x) for x in spec.split("/"))
+        except ValueError:
+            raise ConfigError(f"sweep --shard: expected I/N with whole numbers, got {spec!r}") from None
+        if not 0 <= index < count:
+            raise ConfigError(f"sweep --shard: {spec!r} needs 0 <= I < N")
+        return index, count
+    environ = os.environ if environ is None else environ
+    if "SLURM_ARRAY_TASK_ID" in environ and "SLURM_ARRAY_TASK_COUNT" in environ:
+        index = int(environ["SLURM_ARRAY_TASK_ID"]) - int(environ.get("SLURM_ARRAY_TASK_MIN", 0))
+        return parse_shard(f"{index}/{environ['SLURM_ARRAY_TASK_COUNT']}")
+    return 0, 1
+
+
 def run_sweep(
     path: str | Path,
     out_dir: str | Path,
     train_fn: Callable[..., list[dict[str, Any]]],
     log: Callable[[str], None] = print,
+    shard: tuple[int, int] = (0, 1),
 ) -> list[dict[str, Any]]:
-    """Run (or finish) every run of the sweep; write summary.csv, summary.md and learning_curves.png."""
-    from hopper_mjx.env import load_model
-    from hopper_mjx.plots import plot_learning_curves_by_group
-    from hopper_mjx.train import is_finished, read_metrics
+    """Run (or finish) this shard's runs of the sweep, then write summary.csv, summary.md and
+    learning_curves.png over every finished run in `out_dir`; returns that summary's rows."""
+    from hopper_mjx.train import is_finished
 
     runs, solved_success = plan(path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    table, groups = [], {}
-    for i, (name, overrides, cfg) in enumerate(runs, 1):
+    index, count = shard
+    for i, (name, _, cfg) in enumerate(runs):
         run_dir = out / name
+        prefix = f"[{i + 1}/{len(runs)}] {name}:"
+        if i % count != index:
+            continue
         if is_finished(run_dir):
-            log(f"[{i}/{len(runs)}] {name}: finished earlier, skipped")
-            rows = read_metrics(run_dir / "metrics.jsonl")
+            log(f"{prefix} finished earlier, skipped")
         else:
             resume = (run_dir / "config.json").exists()
-            log(f"[{i}/{len(runs)}] {name}: {'resuming' if resume else 'training'}")
-            rows = train_fn(cfg, run_dir, resume=resume)
+            log(f"{prefix} {'resuming' if resume else 'training'}")
+            train_fn(cfg, run_dir, resume=resume)
+    return write_summary(runs, out, solved_success)
+
+
+def write_summary(
+    runs: list[tuple[str, dict[str, Any], TrainConfig]], out: Path, solved_success: float
+) -> list[dict[str, Any]]:
+    """The summary files over the runs in `out` that have finished (by any shard), in planned order."""
+    from hopper_mjx.env import load_model
+    from hopper_mjx.plots import plot_learning_curves_by_group
+    from hopper_mjx.train import is_finished, read_metrics
+
+    table, groups = [], {}
+    for name, overrides, cfg in runs:
+        if not is_finished(out / name):
+            continue
+        rows = read_metrics(out / name / "metrics.jsonl")
         label = ",".join(f"{k}={v}" for k, v in overrides.items()) or "base"
         groups.setdefault(label, []).append(rows)
         table.append({"run": name, **overrides, "seed": cfg.seed, **summarize(rows, solved_success)})
+    if not table:
+        return table
     columns = list(dict.fromkeys(k for row in table for k in row))
-    with (out / "summary.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, columns)
-        writer.writeheader()
-        writer.writerows(table)
+    csv_text = io.StringIO()
+    writer = csv.DictWriter(csv_text, columns)
+    writer.writeheader()
+    writer.writerows(table)
+    files.write_text(out / "summary.csv", csv_text.getvalue())
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     lines += [
         "| " + " | ".join("" if r.get(c) is None else str(r.get(c)) for c in columns) + " |" for r in table
     ]
-    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    files.write_text(out / "summary.md", "\n".join(lines) + "\n")
     horizon_s = runs[0][2].env.horizon_steps * load_model().opt.timestep
-    plot_learning_curves_by_group(groups, out / "learning_curves.png", horizon_s)
-    (out / "sweep.json").write_text(json.dumps({n: to_dict(c) for n, _, c in runs}, indent=1))
+    files.write_with(
+        out / "learning_curves.png", lambda tmp: plot_learning_curves_by_group(groups, tmp, horizon_s)
+    )
+    files.write_text(out / "sweep.json", json.dumps({n: to_dict(c) for n, _, c in runs}, indent=1))
     return table

@@ -41,7 +41,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from hopper_mjx import config as config_lib
-from hopper_mjx import distributed
+from hopper_mjx import distributed, files
 from hopper_mjx.ars import ARS, ARSState
 from hopper_mjx.config import ARSConfig, TrainConfig, to_dict
 from hopper_mjx.env import EnvParams, HopperEnv
@@ -104,13 +104,6 @@ def read_metrics(path: Path) -> list[Row]:
         except json.JSONDecodeError:
             break
     return rows
-
-
-def _write_atomically(path: Path, text: str) -> None:
-    """Temp file, then rename: a reader or a crash sees the old file or the new one, never a part."""
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def _checkpoint_tree(state: ARSState, best: LinearPolicy, best_score: jax.Array) -> dict[str, Any]:
@@ -281,7 +274,7 @@ def train(
     distributed.barrier("config read")
     if primary:
         out.mkdir(parents=True, exist_ok=True)
-        _write_atomically(saved_config, json.dumps(to_dict(cfg), indent=2) + "\n")
+        files.write_text(saved_config, json.dumps(to_dict(cfg), indent=2) + "\n")
     distributed.barrier("run folder ready")
     env, ars, evaluate = build(cfg)
     eval_heights = jnp.full((cfg.eval_episodes,), cfg.env.drop_height)
@@ -297,7 +290,7 @@ def train(
         state, best, best_score = ars.replicate(tree["state"]), tree["best"], tree["best_score"]
         rows = [r for r in read_metrics(metrics_path) if r["iteration"] <= step]
     if primary:
-        _write_atomically(metrics_path, "".join(json.dumps(r) + "\n" for r in rows))
+        files.write_text(metrics_path, "".join(json.dumps(r) + "\n" for r in rows))
     manager = _open_checkpoints(out)
 
     start_wall = time.perf_counter() - (rows[-1]["wall_s"] if rows else 0.0)

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from hopper_mjx.config import ConfigError
-from hopper_mjx.sweep import plan, run_sweep
+from hopper_mjx.sweep import parse_shard, plan, run_sweep
 from hopper_mjx.train import train
 
 # The task and algorithm of test_train's TINY run, so the compiled iteration is shared in one session.
@@ -79,3 +79,44 @@ def test_sweep_runs_everything_then_skips_finished_runs(tmp_path):
     again = run_sweep(path, tmp_path / "out", counting_train, log=lambda _: None)
     assert len(calls) == 2
     assert again == first
+
+
+def test_two_shards_split_the_runs_and_each_summarises_what_has_finished(tmp_path):
+    """Shard 0/2 trains runs 0 and 2 of three; its summary lists those two. Shard 1/2 then trains run
+    1 only, and its summary holds all three in planned order, as one whole sweep's would."""
+    path = _sweep(tmp_path, grid={"iterations": [2, 4, 6]})
+    calls = []
+
+    def counting_train(cfg, out, resume=False):
+        calls.append(cfg.iterations)
+        return train(cfg, out, resume=resume)
+
+    first = run_sweep(path, tmp_path / "out", counting_train, log=lambda _: None, shard=(0, 2))
+    assert calls == [2, 6] and [r["episodes"] for r in first] == [8, 24]
+    second = run_sweep(path, tmp_path / "out", counting_train, log=lambda _: None, shard=(1, 2))
+    assert calls == [2, 6, 4] and [r["episodes"] for r in second] == [8, 16, 24]
+    assert (tmp_path / "out" / "summary.md").read_text().count("\n") == 5
+    assert not list((tmp_path / "out").glob(".*tmp*"))
+
+
+@pytest.mark.parametrize(
+    ("spec", "environ", "expected"),
+    [
+        ("1/3", {"SLURM_ARRAY_TASK_ID": "0", "SLURM_ARRAY_TASK_COUNT": "9"}, (1, 3)),
+        (
+            None,
+            {"SLURM_ARRAY_TASK_ID": "5", "SLURM_ARRAY_TASK_COUNT": "4", "SLURM_ARRAY_TASK_MIN": "3"},
+            (2, 4),
+        ),
+        (None, {"SLURM_ARRAY_TASK_ID": "1", "SLURM_ARRAY_TASK_COUNT": "2"}, (1, 2)),
+        (None, {}, (0, 1)),
+    ],
+)
+def test_shard_comes_from_the_flag_else_the_array_job(spec, environ, expected):
+    assert parse_shard(spec, environ) == expected
+
+
+@pytest.mark.parametrize("spec", ["2/2", "-1/2", "1", "a/b", "1/0"])
+def test_bad_shard_is_a_config_error(spec):
+    with pytest.raises(ConfigError, match="--shard"):
+        parse_shard(spec, {})
