@@ -95,32 +95,44 @@ def _check_device_count(num_devices: int | str) -> None:
 
 
 class Progress:
-    """A one-line progress bar on a terminal; plain periodic lines otherwise (logs, CI)."""
+    """A one-line progress bar on a terminal; plain lines at each evaluation otherwise (logs, CI).
+
+    It shows the time elapsed rather than an estimate of the time left: iterations grow from about a
+    second to tens of seconds as episodes lengthen, and `stop_when_solved` may end the run long before
+    its iteration budget, so no extrapolation from the iterations so far would be honest."""
 
     def __init__(self, stream=sys.stderr):
         self.stream = stream
         self.tty = stream.isatty()
-        self.best = 0.0
+        self.longest = 0.0
         self.t0 = time.perf_counter()
+        self.open_line = False
 
     def __call__(self, row: dict, cfg: config_lib.TrainConfig) -> None:
-        self.best = max(self.best, row["max_length_s"])
+        self.longest = max(self.longest, row["max_length_s"])
         it, total = row["iteration"], cfg.iterations
-        done_frac = it / total
-        elapsed = time.perf_counter() - self.t0
-        eta = elapsed / done_frac * (1 - done_frac) if done_frac > 0 else 0.0
-        bar = "#" * int(20 * done_frac)
-        evaluation = f" eval {row['eval_mean_s']:.2f}s" if "eval_mean_s" in row else ""
+        bar = "#" * int(20 * it / total)
+        evaluation = (
+            f" | eval {row['eval_mean_s']:.2f}s {row['eval_success']:.0%}" if "eval_mean_s" in row else ""
+        )
         text = (
-            f"[{bar:<20}] it {it}/{total} | episodes {row['episodes']} | mean {row['mean_length_s']:.2f}s "
-            f"best {self.best:.2f}s{evaluation} | {row['steps_per_s'] / 1e3:.0f}k steps/s | ETA {eta:.0f}s"
+            f"[{bar:<20}] it {it}/{total} | episodes {row['episodes']} | rollouts mean "
+            f"{row['mean_length_s']:.2f}s, longest so far {self.longest:.2f}s{evaluation} | "
+            f"{row['steps_per_s'] / 1e3:.0f}k steps/s | {time.perf_counter() - self.t0:.0f}s"
         )
         if self.tty:
-            self.stream.write("\r" + text + "\033[K" + ("\n" if it == total else ""))
-            self.stream.flush()
+            self.stream.write("\r" + text + "\033[K")
+            self.open_line = True
         elif "eval_mean_s" in row or it == total:
             self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def finish(self) -> None:
+        """End the bar's line, so that what is printed next starts on a line of its own."""
+        if self.open_line:
+            self.stream.write("\n")
             self.stream.flush()
+            self.open_line = False
 
 
 def _cmd_train(args: argparse.Namespace) -> None:
@@ -147,7 +159,12 @@ def _cmd_train(args: argparse.Namespace) -> None:
     distributed.barrier("old run removed")
     from hopper_mjx.train import train
 
-    rows = train(cfg, out, resume=args.resume, progress=Progress() if distributed.is_primary() else None)
+    progress = Progress() if distributed.is_primary() else None
+    try:
+        rows = train(cfg, out, resume=args.resume, progress=progress)
+    finally:
+        if progress is not None:
+            progress.finish()
     if not distributed.is_primary():
         return
     last = rows[-1]
@@ -267,7 +284,11 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     from hopper_mjx.train import train
 
     def train_with_progress(cfg, out, resume=False):
-        return train(cfg, out, resume=resume, progress=Progress())
+        progress = Progress()
+        try:
+            return train(cfg, out, resume=resume, progress=progress)
+        finally:
+            progress.finish()
 
     table = run_sweep(args.sweep, args.out, train_with_progress, shard=(index, count))
     shard = f"shard {index}/{count} done" if count > 1 else "done"
