@@ -131,8 +131,11 @@ class ARS:
         )
         return self.replicate(state)
 
-    def _iteration(self, state: ARSState) -> tuple[ARSState, dict[str, jax.Array]]:
-        cfg, env = self.cfg, self.env
+    def perturbations(self, state: ARSState) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+        """The iteration's draws: (next RNG state, N directions, 2N perturbed weights: all + then all
+        -, 2N start keys: the + and - rollout of a direction share one). Public so that another engine
+        (benchmarks/peer_native.py) can run the very same episodes."""
+        cfg = self.cfg
         rng, k_dir, k_start = jax.random.split(state.rng, 3)
         n = cfg.num_directions
         deltas = jax.random.normal(k_dir, (n, *state.weights.shape))
@@ -142,7 +145,12 @@ class ARS:
             [state.weights + cfg.noise_std * deltas, state.weights - cfg.noise_std * deltas]
         )
         starts = jax.random.split(k_start, n)
-        rngs = jnp.concatenate([starts, starts])
+        return rng, deltas, weights, jnp.concatenate([starts, starts])
+
+    def _iteration(self, state: ARSState) -> tuple[ARSState, dict[str, jax.Array]]:
+        cfg, env = self.cfg, self.env
+        n = cfg.num_directions
+        rng, deltas, weights, rngs = self.perturbations(state)
         heights = jnp.full((2 * n,), state.drop_height)
         out = simulate(
             self.mesh,

@@ -311,19 +311,20 @@ class HopperTask:
 
     def _frame_edge(self, qpos: jax.Array, xp: Any) -> jax.Array:
         """Sine of the larger frame-edge elevation: the zx and zy entries of the frame's rotation."""
-        w, x, y, z = qpos[self.frame_qadr + 3 : self.frame_qadr + 7]
+        w, x, y, z = (qpos[..., self.frame_qadr + i] for i in range(3, 7))
         return xp.maximum(xp.abs(2 * (x * z - w * y)), xp.abs(2 * (y * z + w * x)))
 
     def upright(self, qpos: jax.Array, xp: Any = jnp) -> jax.Array:
         """Within both tilt limits: the leg's axis (its rotation's zz entry, 1 - 2(x^2 + y^2)) and both
-        frame edges (the zx and zy entries), read off the quaternions directly."""
-        _, x, y, _ = qpos[self.leg_qadr + 3 : self.leg_qadr + 7]
+        frame edges (the zx and zy entries), read off the quaternions directly. Like `sane` and
+        `target`, it also takes a batch of states (leading axes)."""
+        x, y = qpos[..., self.leg_qadr + 4], qpos[..., self.leg_qadr + 5]
         leg_ok = 1 - 2 * (x * x + y * y) >= self._cos_leg_limit
         return leg_ok & (self._frame_edge(qpos, xp) <= self._sin_frame_limit)
 
     def sane(self, qpos: jax.Array, qvel: jax.Array, xp: Any = jnp) -> jax.Array:
         """False once the simulation has blown up (NaN compares False, so it fails too)."""
-        return xp.all(xp.isfinite(qpos)) & xp.all(xp.abs(qvel) <= self.params.max_speed)
+        return xp.all(xp.isfinite(qpos), axis=-1) & xp.all(xp.abs(qvel) <= self.params.max_speed, axis=-1)
 
     def target(self, act: jax.Array, action: jax.Array, xp: Any = jnp) -> jax.Array:
         """The rest-length targets an action sets from rest lengths `act` (module docstring)."""
