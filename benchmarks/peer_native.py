@@ -4,10 +4,10 @@ Prints one markdown table. Both engines run the very same 2N episodes: the pertu
 seeded starts that `ARS.perturbations` draws for the iteration, the task's observation (heading axes),
 action meaning, termination and horizon. The project's row is `ARS.iteration` (jitted, compacting,
 all CPU cores as JAX devices). The peer is what a user without JAX would write: `mujoco.rollout`
-(float64 C, one thread per core; its state carries no solver warm start between calls) advances every live episode by one control step per
-call, and numpy computes the observation from sensors, the policy and the termination between calls;
-finished episodes leave the batch. The peer's model is the task's MJCF with position, velocity and
-axis sensors added (the observation's inputs); nothing else changes.
+(float64 C, one thread per core; its state carries no solver warm start from one call to the next)
+advances every live episode by one control step per call, and numpy computes the observation from
+sensors, the policy and the termination between calls; finished episodes leave the batch. The peer's
+model is the task's MJCF with position, velocity and axis sensors added (the observation's inputs).
 
 Timed: the project's iteration (simulation, statistics and update) against the peer's episodes (its
 update is a few microseconds of numpy and is not counted). Medians of `--reps` after a warm-up; the
