@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import signal
 import subprocess
@@ -60,7 +61,7 @@ def _same_run(run: Path, rows: list[dict], reference: tuple[Path, list[dict]]) -
 @pytest.fixture(scope="module")
 def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, int, str]]:
     """Each CRASHES moment hit in its own `hopper-mjx train` process of TINY, the processes side by side:
-    name -> (run folder, exit code, stderr)."""
+    name -> (run folder, exit code, stderr). Their compilation cache is root/xla."""
     root = tmp_path_factory.mktemp("crashes")
     config = _config_file(root)
     procs = {
@@ -78,6 +79,7 @@ def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, i
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            env={**os.environ, cli.CACHE_ENV: str(root / "xla")},
         )
         for name, moment in CRASHES.items()
     }
@@ -86,6 +88,31 @@ def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, i
         _, err = proc.communicate(timeout=900)
         results[name] = (root / name, proc.returncode, err)
     return results
+
+
+def test_cli_runs_keep_their_compiled_programs_in_the_cache_folder(crashed) -> None:
+    """The CLI's persistent compilation cache: a second run of the same shapes loads the iteration and
+    the evaluation instead of compiling them."""
+    root = next(iter(crashed.values()))[0].parent
+    names = {entry.name.split("-")[0] for entry in (root / "xla").iterdir()}
+    assert {"jit__iteration", "jit_evaluate"} <= names
+
+
+@pytest.mark.parametrize(
+    ("environ", "expected"),
+    [
+        ({cli.CACHE_ENV: "/data/xla"}, Path("/data/xla")),
+        ({cli.CACHE_ENV: "off"}, None),
+        ({"XDG_CACHE_HOME": "/scratch/c"}, Path("/scratch/c/hopper-mjx/xla")),
+        ({}, Path.home() / ".cache" / "hopper-mjx" / "xla"),
+    ],
+)
+def test_cache_folder_follows_the_environment(monkeypatch, environ, expected) -> None:
+    for name in (cli.CACHE_ENV, "XDG_CACHE_HOME"):
+        monkeypatch.delenv(name, raising=False)
+    for name, value in environ.items():
+        monkeypatch.setenv(name, value)
+    assert cli.compilation_cache_dir() == expected
 
 
 # --- Kill, Ctrl-C, SIGTERM ------------------------------------------------------------------------------
