@@ -64,6 +64,13 @@ class Normalizer:
             count=total,
         )
 
+    def merge_centred(self, count: jax.Array, total: jax.Array, total_sq: jax.Array) -> Normalizer:
+        """Fold in a batch given as its count and its sums of x - mean and (x - mean)^2 around this
+        normaliser's current mean (how the rollouts accumulate them, to keep float32 sums accurate)."""
+        offset = total / jnp.maximum(count, 1.0)
+        m2 = jnp.maximum(total_sq - count * offset**2, 0.0)
+        return self.merge(count, self.mean + offset, m2)
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
@@ -169,10 +176,7 @@ class ARS:
         # optax minimises: hand it the negated ascent direction.
         updates, opt_state = self.optimizer.update(-ascent, state.opt_state, state.weights)
 
-        count = out.obs_count
-        batch_mean = out.obs_sum / jnp.maximum(count, 1.0)
-        m2 = jnp.maximum(out.obs_sumsq - count * batch_mean**2, 0.0)
-        normalizer = state.normalizer.merge(count, state.normalizer.mean + batch_mean, m2)
+        normalizer = state.normalizer.merge_centred(out.obs_count, out.obs_sum, out.obs_sumsq)
         weights = optax.apply_updates(state.weights, updates)
         # Diverged episodes are already excluded from the statistics and score like falls; this guard
         # catches whatever still overflows, so a fault costs one iteration's update and never W itself.

@@ -46,6 +46,36 @@ def test_top_b_uses_only_the_best_directions():
     assert float(ascent[0]) > 0 and float(ascent[3]) < 0
 
 
+def test_ars_step_is_the_papers_formula_on_a_hand_worked_case():
+    """Top 2 of 4 by max(r+, r-) are directions 0 (10) and 3 (9); sigma is the population std of the
+    4 returns they used, [10, 0, 0, 9]: sqrt(90.75 / 4) = 4.76314; the step divides by b = 2, not
+    2b: (10 e0 - 9 e3) / (2 sigma)."""
+    ascent, sigma = ascent_direction(
+        jnp.eye(4), jnp.array([10.0, 0.0, 3.0, 0.0]), jnp.array([0.0, 0.0, 0.0, 9.0]), top=2
+    )
+    assert abs(float(sigma) - np.sqrt(90.75 / 4)) < 1e-5
+    np.testing.assert_allclose(ascent, [10 / (2 * 4.763139), 0.0, 0.0, -9 / (2 * 4.763139)], rtol=1e-5)
+
+
+def test_normalizer_from_centred_sums_matches_numpy():
+    """What an iteration hands the normaliser (count, sums of x - mean and (x - mean)^2 around its
+    current mean, in float32) gives the mean and variance numpy computes over every sample in float64."""
+    rng = np.random.default_rng(2)
+    batches = [rng.normal(loc=[0.1, 5.0, -300.0], scale=[1e-3, 2.0, 40.0], size=(m, 3)) for m in (7, 400, 90)]
+    norm = Normalizer.create(3)
+    for b in batches:
+        centred = b - np.asarray(norm.mean, np.float64)
+        norm = norm.merge_centred(
+            jnp.asarray(len(b), jnp.float32),
+            jnp.asarray(centred.sum(0), jnp.float32),
+            jnp.asarray((centred**2).sum(0), jnp.float32),
+        )
+    every = np.concatenate(batches)
+    np.testing.assert_allclose(norm.mean, every.mean(0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(norm.var, every.var(0), rtol=2e-3)
+    assert float(norm.count) == len(every)
+
+
 def test_normalizer_merge_matches_numpy_over_batches():
     """Merging batch statistics equals the mean and variance of all samples at once."""
     rng = np.random.default_rng(1)
