@@ -111,7 +111,7 @@ class ARS:
         self.target_height = target_height
         self.optimizer = make_optimizer(cfg)
         horizon = min(cfg.rollout_horizon_steps or env.params.horizon_steps, env.params.horizon_steps)
-        self.max_control_steps = control_steps(env, horizon, cfg.chunk_control_steps)
+        self.max_control_steps = control_steps(horizon, env.action_repeat, cfg.chunk_control_steps)
         self.project = equivariant_projection(env) if cfg.symmetric_policy else None
         self.symmetrize = symmetric_statistics(env) if cfg.symmetric_policy else None
         self.iteration = jax.jit(self._iteration)

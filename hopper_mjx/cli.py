@@ -176,7 +176,6 @@ def _cmd_train(args: argparse.Namespace) -> None:
 
 
 def _cmd_plot(args: argparse.Namespace) -> None:
-    from hopper_mjx.env import load_model
     from hopper_mjx.plots import plot_learning_curve
     from hopper_mjx.train import read_metrics
 
@@ -187,7 +186,7 @@ def _cmd_plot(args: argparse.Namespace) -> None:
         if not rows:
             raise UsageError(f"{run}: no metrics.jsonl with rows")
         cfg = config_lib.load(Path(run) / "config.json")
-        horizon_s = cfg.env.horizon_steps * load_model().opt.timestep
+        horizon_s = cfg.env.horizon_s()
         runs.append(rows)
         labels.append(Path(run).name)
     out = Path(args.out or Path(args.runs[0]) / "learning_curve.png")

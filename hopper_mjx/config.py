@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from hopper_mjx.env import EnvParams
+from hopper_mjx.rollout import control_steps
 
 INT32_MAX = 2**31 - 1
 """JAX runs in 32-bit mode: the iteration and episode counters (`ARSState`), the per-episode step
@@ -177,8 +178,7 @@ class TrainConfig:
             )
         horizon = min(ars.rollout_horizon_steps or env.horizon_steps, env.horizon_steps)
         chunk = ars.chunk_control_steps
-        control_steps = -(-horizon // period)  # rollout.control_steps: ceil, then whole chunks
-        rollout_steps = -(-control_steps // chunk) * chunk * period
+        rollout_steps = control_steps(horizon, period, chunk) * period
         devices = MAX_DEVICES if self.num_devices == "all" else int(self.num_devices)
         rows = 2 * ars.num_directions + devices - 1
         if rollout_steps * rows > INT32_MAX:

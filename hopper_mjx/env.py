@@ -110,6 +110,10 @@ class EnvParams:
                 f"and the start's rotation rate ({self.start_ang_vel} rad/s): every episode would diverge"
             )
 
+    def horizon_s(self) -> float:
+        """The episode's horizon in seconds (the MJCF's timestep, parsed once per process)."""
+        return self.horizon_steps * _model_constants(self.rest_length_max)[0]
+
     def control_period(self) -> int:
         """Simulation steps per control step (the action is held that long); ValueError when the
         control frequency does not give a whole number of them."""

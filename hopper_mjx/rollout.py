@@ -190,9 +190,10 @@ def pad_to(n: int, multiple: int) -> int:
     return -(-n // multiple) * multiple
 
 
-def control_steps(env: HopperEnv, horizon_steps: int, chunk: int) -> int:
-    """Control steps that cover `horizon_steps` simulation steps, rounded up to whole chunks."""
-    return pad_to(-(-horizon_steps // env.action_repeat), chunk)
+def control_steps(horizon_steps: int, period: int, chunk: int) -> int:
+    """Control steps of `period` simulation steps that cover `horizon_steps`, rounded up to whole
+    chunks: a rollout's longest loop (config validation sizes its int32 sums by it)."""
+    return pad_to(-(-horizon_steps // period), chunk)
 
 
 def _pad_rows(tree, padded: int):
@@ -304,7 +305,7 @@ def make_row_evaluator(
     """A jitted `(params, rngs, heights, perturbation_scales) -> episode lengths in simulation steps`:
     one episode per row, acting with `policy(row's params, state)`, so rows may differ in anything the
     policy reads from its parameters (weights, controller, control rate)."""
-    max_steps = control_steps(env, env.params.horizon_steps, chunk)
+    max_steps = control_steps(env.params.horizon_steps, env.action_repeat, chunk)
 
     def evaluate(params, rngs: jax.Array, heights: jax.Array, scales: jax.Array) -> jax.Array:
         zero = jnp.zeros(env.observation_size)

@@ -152,7 +152,7 @@ def plan(path: str | Path) -> tuple[list[tuple[str, dict[str, Any], TrainConfig]
     return runs, float(solved)
 
 
-def summarize(rows: list[dict[str, Any]], solved_success: float) -> dict[str, Any]:
+def summarise(rows: list[dict[str, Any]], solved_success: float) -> dict[str, Any]:
     """Final and best evaluation, and episodes and wall-clock to the first solved evaluation."""
     evals = [r for r in rows if "eval_mean_s" in r]
     solved = next((r for r in evals if r["eval_success"] >= solved_success), None)
@@ -217,7 +217,6 @@ def write_summary(
     runs: list[tuple[str, dict[str, Any], TrainConfig]], out: Path, solved_success: float
 ) -> list[dict[str, Any]]:
     """The summary files over the runs in `out` that have finished (by any shard), in planned order."""
-    from hopper_mjx.env import load_model
     from hopper_mjx.plots import plot_learning_curves_by_group
     from hopper_mjx.train import is_finished, read_metrics
 
@@ -228,7 +227,7 @@ def write_summary(
         rows = read_metrics(out / name / "metrics.jsonl")
         label = ",".join(f"{k}={v}" for k, v in overrides.items()) or "base"
         groups.setdefault(label, []).append(rows)
-        table.append({"run": name, **overrides, "seed": cfg.seed, **summarize(rows, solved_success)})
+        table.append({"run": name, **overrides, "seed": cfg.seed, **summarise(rows, solved_success)})
     if not table:
         return table
     columns = list(dict.fromkeys(k for row in table for k in row))
@@ -242,7 +241,7 @@ def write_summary(
         "| " + " | ".join("" if r.get(c) is None else str(r.get(c)) for c in columns) + " |" for r in table
     ]
     files.write_text(out / "summary.md", "\n".join(lines) + "\n")
-    horizon_s = runs[0][2].env.horizon_steps * load_model().opt.timestep
+    horizon_s = runs[0][2].env.horizon_s()
     files.write_with(
         out / "learning_curves.png", lambda tmp: plot_learning_curves_by_group(groups, tmp, horizon_s)
     )

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import PIL.Image
 import pytest
+from conftest import tilts_deg
 
 from hopper_mjx import cli
 from hopper_mjx import evaluate as ev
@@ -84,14 +85,16 @@ def test_sweep_writes_figure_and_sane_tables(outputs, name, column, values, cont
     assert [(r["controller"], float(r[column])) for r in rows] == [
         (c, v) for c in controllers for v in values
     ]
-    for r in rows:
-        lo, mean, hi = float(r["min_s"]), float(r["mean_s"]), float(r["max_s"])
-        assert 0.0 <= lo <= mean <= hi <= HORIZON * 1e-3 + 1e-9, r
-        assert 0.0 <= float(r["success"]) <= 1.0
     raw = json.loads((out / f"{name}.json").read_text())
     assert raw["horizon_s"] == pytest.approx(HORIZON * 1e-3) and raw["episodes"] == EPISODES
     for controller in controllers:
         assert np.shape(raw["lengths_s"][controller]) == (len(values), EPISODES)
+    for r in rows:  # each table row summarises that condition's episodes in the JSON
+        lengths = np.asarray(raw["lengths_s"][r["controller"]][list(values).index(float(r[column]))])
+        assert float(r["mean_s"]) == pytest.approx(lengths.mean())
+        assert (float(r["min_s"]), float(r["max_s"])) == pytest.approx((lengths.min(), lengths.max()))
+        steps = np.round(lengths * 1e3).astype(int)
+        assert float(r["success"]) == pytest.approx(np.mean(steps == HORIZON)), r
 
 
 def test_zero_policy_falls_and_the_lqr_does_not(outputs) -> None:
@@ -160,7 +163,12 @@ def test_long_run_is_traced_at_a_reduced_rate(evaluator: ev.Evaluator, outputs) 
         assert 0.0 <= row["length_s"] <= HORIZON * 1e-3 and row["stays_up"] == (row["length_s"] >= 1.0)
         alive = trace["alive"][e]
         assert alive[0] and np.all(np.isfinite(trace["obs"][e][alive]))
-        assert 0.0 <= row["max_leg_tilt_deg"] <= 20.0 and 0.0 <= row["max_frame_tilt_deg"] <= 40.0
+        # The recorded tilts are those of the recorded poses (float32 quaternions: 0.05 deg).
+        leg, frame = tilts_deg(trace["qpos"][e][alive])
+        np.testing.assert_allclose(trace["leg_tilt_deg"][e][alive], leg, atol=0.05)
+        np.testing.assert_allclose(trace["frame_tilt_deg"][e][alive], frame, atol=0.05)
+        assert row["max_leg_tilt_deg"] == pytest.approx(leg.max(), abs=0.05)
+        assert row["max_frame_tilt_deg"] == pytest.approx(frame.max(), abs=0.05)
     assert (out / "long.png").stat().st_size > 10_000
 
 

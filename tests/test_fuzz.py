@@ -53,7 +53,7 @@ from hopper_mjx.config import (
     to_dict,
 )
 from hopper_mjx.env import HopperEnv
-from hopper_mjx.rollout import control_steps, device_mesh, pad_to
+from hopper_mjx.rollout import device_mesh, pad_to
 from hopper_mjx.sweep import NAME_MAX, plan
 from hopper_mjx.train import build
 
@@ -317,7 +317,8 @@ def assert_runnable(cfg: TrainConfig) -> None:
     assert cfg.env.horizon_steps <= INT32_MAX  # State.steps < horizon_steps
     assert env.action_repeat <= cfg.env.horizon_steps
     horizon = min(cfg.ars.rollout_horizon_steps or cfg.env.horizon_steps, cfg.env.horizon_steps)
-    steps = control_steps(env, horizon, cfg.ars.chunk_control_steps)
+    steps = -(-horizon // env.action_repeat)  # whole control steps, then whole chunks
+    steps = -(-steps // cfg.ars.chunk_control_steps) * cfg.ars.chunk_control_steps
     assert steps == ars.max_control_steps
     for devices in (1, 2, 3, MAX_DEVICES) if cfg.num_devices == "all" else (cfg.num_devices,):
         assert steps * env.action_repeat * pad_to(2 * n, devices) <= INT32_MAX  # sim_steps_computed
