@@ -59,7 +59,7 @@ def measure(devices: int, policy_file: str | None, reps: int, directions: int) -
 
     env = HopperEnv(EnvParams())
     cfg = ARSConfig(num_directions=directions, top_directions=directions // 2, step_size=0.05, noise_std=0.1)
-    ars = ARS(env, cfg, device_mesh(devices), env.params.drop_height)
+    ars = ARS(env, cfg, device_mesh(devices))
     batch, steps = 2 * directions, 1000
 
     def raw_rollout(rngs):

@@ -123,7 +123,7 @@ def measure(directions: int, policy_file: str | None, reps: int) -> dict:
     cfg = config_lib.load(PAPER_CONFIG)
     ars_cfg = dataclasses.replace(cfg.ars, num_directions=directions, top_directions=directions // 2)
     env = HopperEnv(cfg.env)
-    ars = ARS(env, ars_cfg, device_mesh(), env.params.drop_height)
+    ars = ARS(env, ars_cfg, device_mesh())
     state = ars.init(0)
     if policy_file:
         policy, _ = load_policy(policy_file)

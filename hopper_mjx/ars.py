@@ -83,7 +83,6 @@ class ARSState:
     rng: jax.Array
     iteration: jax.Array
     episodes: jax.Array
-    drop_height: jax.Array
 
 
 def make_optimizer(cfg: ARSConfig) -> optax.GradientTransformation:
@@ -106,12 +105,12 @@ def ascent_direction(
 class ARS:
     """Builds the jitted ARS iteration and evaluation for one environment, config and device mesh."""
 
-    def __init__(self, env: HopperEnv, cfg: ARSConfig, mesh: Mesh, target_height: float):
+    def __init__(self, env: HopperEnv, cfg: ARSConfig, mesh: Mesh):
         self.env, self.cfg, self.mesh = env, cfg, mesh
-        self.target_height = target_height
         self.optimizer = make_optimizer(cfg)
-        horizon = min(cfg.rollout_horizon_steps or env.params.horizon_steps, env.params.horizon_steps)
-        self.max_control_steps = control_steps(horizon, env.action_repeat, cfg.chunk_control_steps)
+        self.max_control_steps = control_steps(
+            env.params.horizon_steps, env.action_repeat, cfg.chunk_control_steps
+        )
         self.project = equivariant_projection(env) if cfg.symmetric_policy else None
         self.symmetrize = symmetric_statistics(env) if cfg.symmetric_policy else None
         self.iteration = jax.jit(self._iteration)
@@ -125,8 +124,6 @@ class ARS:
 
     def init(self, seed: int) -> ARSState:
         weights = jnp.zeros((self.env.action_size, self.env.observation_size))
-        start = self.cfg.curriculum_start_height
-        height = self.target_height if start is None else min(start, self.target_height)
         state = ARSState(
             weights=weights,
             normalizer=Normalizer.create(self.env.observation_size),
@@ -134,7 +131,6 @@ class ARS:
             rng=jax.random.PRNGKey(seed),
             iteration=jnp.zeros((), jnp.int32),
             episodes=jnp.zeros((), jnp.int32),
-            drop_height=jnp.asarray(height, jnp.float32),
         )
         return self.replicate(state)
 
@@ -158,7 +154,7 @@ class ARS:
         cfg, env = self.cfg, self.env
         n = cfg.num_directions
         rng, deltas, weights, rngs = self.perturbations(state)
-        heights = jnp.full((2 * n,), state.drop_height)
+        heights = jnp.full((2 * n,), env.params.drop_height)
         out = simulate(
             self.mesh,
             env,
@@ -171,7 +167,7 @@ class ARS:
             cfg.chunk_control_steps,
         )
 
-        returns = (1.0 - cfg.reward_shift) * out.lengths.astype(jnp.float32)
+        returns = out.lengths.astype(jnp.float32)
         ascent, sigma = ascent_direction(deltas, returns[:n], returns[n:], cfg.top_directions)
         # optax minimises: hand it the negated ascent direction.
         updates, opt_state = self.optimizer.update(-ascent, state.opt_state, state.weights)
@@ -189,11 +185,6 @@ class ARS:
         )
 
         mean_len_s = out.lengths.mean() * env.dt
-        height = state.drop_height
-        if cfg.curriculum_start_height is not None:
-            promote = mean_len_s >= cfg.curriculum_threshold_s
-            raised = jnp.minimum(height + cfg.curriculum_increment, self.target_height)
-            height = jnp.where(promote, raised, height)
         new_state = ARSState(
             weights=weights,
             normalizer=normalizer,
@@ -201,7 +192,6 @@ class ARS:
             rng=rng,
             iteration=state.iteration + 1,
             episodes=state.episodes + 2 * n,
-            drop_height=height,
         )
         metrics = {
             "mean_length_s": mean_len_s,
@@ -209,7 +199,6 @@ class ARS:
             "sim_steps": out.lengths.sum(),
             "sim_steps_computed": out.computed_steps.sum(),
             "sigma_returns": sigma,
-            "drop_height": state.drop_height,
             "diverged_episodes": out.diverged.sum(),
             "update_skipped": ~healthy,
         }

@@ -20,7 +20,8 @@ from pathlib import Path
 
 from hopper_mjx import config as config_lib
 from hopper_mjx import distributed
-from hopper_mjx.train import RunError, TrainingInterrupted
+from hopper_mjx.run_folder import RunError
+from hopper_mjx.train import TrainingInterrupted
 
 
 class UsageError(Exception):
@@ -177,7 +178,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
 
 def _cmd_plot(args: argparse.Namespace) -> None:
     from hopper_mjx.plots import plot_learning_curve
-    from hopper_mjx.train import read_metrics
+    from hopper_mjx.run_folder import read_metrics
 
     runs, labels = [], []
     horizon_s = None
@@ -222,30 +223,20 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     from hopper_mjx import evaluate as ev
 
     out = Path(args.out)
-    experiments = ev.EXPERIMENTS if args.experiment == "all" else (args.experiment,)
-    for name in experiments:
-        default_horizon = ev.LONG_HORIZON_STEPS if name == "long" else env_params.horizon_steps
-        horizon = args.horizon_steps or default_horizon
+    names = list(ev.EXPERIMENTS) if args.experiment == "all" else [args.experiment]
+    for name in names:
+        experiment = ev.EXPERIMENTS[name]
+        horizon = args.horizon_steps or experiment.horizon_steps or env_params.horizon_steps
         evaluator = ev.build_evaluator(dataclasses.replace(env_params, horizon_steps=horizon), args.engine)
         t0 = time.perf_counter()
-        if name == "frames":
-            table = ev.frames_experiment(evaluator, policy, out, seed=args.seed)
-        elif name == "long":
-            table = ev.long_experiment(evaluator, policy, out, episodes=args.episodes or 4, seed=args.seed)
-        else:
-            run = {
-                "heights": ev.heights_experiment,
-                "frequency": ev.frequency_experiment,
-                "perturbation": ev.perturbation_experiment,
-            }[name]
-            table = run(evaluator, policy, out, episodes=args.episodes or 10, seed=args.seed)
+        table = ev.run_experiment(name, evaluator, policy, out, args.episodes, args.seed)
         print(
             f"{name} ({args.engine}): {time.perf_counter() - t0:.0f} s, horizon {evaluator.horizon_s:g} s, "
             f"outputs in {out}"
         )
         _print_table(table)
-        if name in ("heights", "perturbation"):
-            column = "height_m" if name == "heights" else "scale"
+        if experiment.breaking_column is not None:
+            column = experiment.breaking_column
             for ctrl, point in ev.breaking_points(table, column).items():
                 print(
                     f"  {ctrl}: all reach the horizon up to {column} {point['last_all_success']}, "
@@ -295,6 +286,8 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from hopper_mjx import evaluate as ev
+
     parser = argparse.ArgumentParser(prog="hopper-mjx", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("train", help="train a linear policy with ARS")
@@ -328,8 +321,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--experiment",
         required=True,
-        choices=("heights", "frequency", "perturbation", "long", "frames", "all"),
-        help="which evaluation (see hopper_mjx/evaluate.py)",
+        choices=(*ev.EXPERIMENTS, "all"),
+        help="which evaluation (see hopper_mjx/evaluate/experiments.py)",
     )
     p.add_argument("--out", required=True, help="folder for the figures and tables")
     p.add_argument(
@@ -338,7 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes' starts")
     p.add_argument(
         "--engine",
-        choices=("mjx", "native"),
+        choices=ev.ENGINES,
         default="mjx",
         help="mjx (float32, batched) or native MuJoCo C (float64, one episode per core)",
     )

@@ -75,26 +75,17 @@ class ARSConfig:
     `action_scale` maps the policy's output to the action's metres (`env.action_meaning`): 0.01 makes
     W x ~ 1 a 1 cm target offset for "target" (the rest lengths span 12 cm); for "change" 3e-4 made
     W x ~ 1 full motor speed at 1000 Hz (0.3 mm per 1 ms). Either way W stays of order one.
-    `rollout_horizon_steps` optionally cuts training rollouts shorter than the task's horizon (evaluation
-    always uses the task's). `curriculum_*`: when `curriculum_start_height` is set, training drops start
-    at that height and rise by `curriculum_increment` after every iteration whose mean episode length
-    reaches `curriculum_threshold_s`, up to the task's drop height.
     """
 
     num_directions: int = 32
     top_directions: int = 16
     step_size: float = 0.02
     noise_std: float = 0.03
-    reward_shift: float = 0.0
     normalize_observations: bool = True
     symmetric_policy: bool = True
     action_scale: float = 0.01
     optimizer: str = "sgd"
     chunk_control_steps: int = 100
-    rollout_horizon_steps: int | None = None
-    curriculum_start_height: float | None = None
-    curriculum_increment: float = 0.1
-    curriculum_threshold_s: float = 10.0
 
     def validate(self) -> None:
         checks = {
@@ -102,16 +93,9 @@ class ARSConfig:
             "top_directions": 1 <= self.top_directions <= self.num_directions,
             "step_size": self.step_size > 0,
             "noise_std": self.noise_std > 0,
-            "reward_shift": math.isfinite(self.reward_shift),
             "action_scale": self.action_scale > 0,
             "optimizer": self.optimizer in ("sgd", "adam"),
             "chunk_control_steps": 1 <= self.chunk_control_steps <= MAX_CHUNK_CONTROL_STEPS,
-            "rollout_horizon_steps": self.rollout_horizon_steps is None
-            or 1 <= self.rollout_horizon_steps <= INT32_MAX,
-            "curriculum_start_height": self.curriculum_start_height is None
-            or self.curriculum_start_height >= 0,
-            "curriculum_increment": self.curriculum_increment > 0,
-            "curriculum_threshold_s": self.curriculum_threshold_s > 0,
         }
         _raise_first(checks, self)
 
@@ -176,16 +160,14 @@ class TrainConfig:
                 f"(ars.num_directions) are {episodes} episodes, more than the int32 episode counter "
                 f"holds ({INT32_MAX})"
             )
-        horizon = min(ars.rollout_horizon_steps or env.horizon_steps, env.horizon_steps)
-        chunk = ars.chunk_control_steps
-        rollout_steps = control_steps(horizon, period, chunk) * period
+        rollout_steps = control_steps(env.horizon_steps, period, ars.chunk_control_steps) * period
         devices = MAX_DEVICES if self.num_devices == "all" else int(self.num_devices)
         rows = 2 * ars.num_directions + devices - 1
         if rollout_steps * rows > INT32_MAX:
             raise ConfigError(
                 f"ars.num_directions: 2 x {ars.num_directions} rollouts (padded to {rows} for up to "
                 f"{devices} devices) of up to {rollout_steps} simulation steps each (env.horizon_steps "
-                f"or ars.rollout_horizon_steps, rounded up to whole ars.chunk_control_steps) are "
+                f"rounded up to whole ars.chunk_control_steps) are "
                 f"{rollout_steps * rows} steps per iteration, more than the int32 step sums hold "
                 f"({INT32_MAX}); lower one of them"
             )
@@ -251,9 +233,32 @@ def _check_type(path: str, value: Any, hint: Any) -> Any:
     raise ConfigError(f"{path}: expected {names}, got {type(value).__name__} {show(value)}")
 
 
+REMOVED_KEYS: dict[str, Any] = {
+    "ars.reward_shift": 0.0,
+    "ars.rollout_horizon_steps": None,
+    "ars.curriculum_start_height": None,
+    "ars.curriculum_increment": 0.1,
+    "ars.curriculum_threshold_s": 10.0,
+}
+"""Fields that did nothing in any config and were removed, with the value every stored config holds
+(policy files and run folders written before): that value is accepted and dropped, any other one is
+an error, since the run it describes cannot be reproduced. The reward was +1 per upright step, so a
+reward shift only rescaled the returns, which ARS's division by their std cancels (or, at 1 and above,
+stopped learning or reversed it); the height curriculum and the shorter training horizon were unused."""
+
+
 def _build(cls: type, raw: Any, prefix: str = "") -> Any:
     if not isinstance(raw, dict):
         raise ConfigError(f"{prefix.rstrip('.') or 'config'}: expected a JSON object, got {show(raw)}")
+    raw = dict(raw)
+    for key in [k for k in raw if isinstance(k, str) and prefix + k in REMOVED_KEYS]:
+        inert = REMOVED_KEYS[prefix + key]
+        if raw[key] != inert or isinstance(raw[key], bool):
+            raise ConfigError(
+                f"{prefix}{key}: this option was removed; only its former default {show(inert)} is "
+                f"accepted (as configs stored before hold it), got {show(raw[key])}"
+            )
+        del raw[key]
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(raw) - names, key=str)

@@ -193,7 +193,7 @@ def run_sweep(
 ) -> list[dict[str, Any]]:
     """Run (or finish) this shard's runs of the sweep, then write summary.csv, summary.md and
     learning_curves.png over every finished run in `out_dir`; returns that summary's rows."""
-    from hopper_mjx.train import is_finished
+    from hopper_mjx.run_folder import RunFolder
 
     runs, solved_success = plan(path)
     out = Path(out_dir)
@@ -204,7 +204,7 @@ def run_sweep(
         prefix = f"[{i + 1}/{len(runs)}] {name}:"
         if i % count != index:
             continue
-        if is_finished(run_dir):
+        if RunFolder(run_dir).is_finished():
             log(f"{prefix} finished earlier, skipped")
         else:
             resume = (run_dir / "config.json").exists()
@@ -218,11 +218,11 @@ def write_summary(
 ) -> list[dict[str, Any]]:
     """The summary files over the runs in `out` that have finished (by any shard), in planned order."""
     from hopper_mjx.plots import plot_learning_curves_by_group
-    from hopper_mjx.train import is_finished, read_metrics
+    from hopper_mjx.run_folder import RunFolder, read_metrics
 
     table, groups = [], {}
     for name, overrides, cfg in runs:
-        if not is_finished(out / name):
+        if not RunFolder(out / name).is_finished():
             continue
         rows = read_metrics(out / name / "metrics.jsonl")
         label = ",".join(f"{k}={v}" for k, v in overrides.items()) or "base"

@@ -18,7 +18,8 @@ from conftest import TINY, checkpoint_steps, learning_columns
 
 from hopper_mjx.config import to_dict
 from hopper_mjx.policy import load_policy
-from hopper_mjx.train import read_metrics, train
+from hopper_mjx.run_folder import read_metrics
+from hopper_mjx.train import train
 
 FAULT_RUNNER = str(Path(__file__).with_name("fault_runner.py"))
 TWO_PROCESSES = dataclasses.replace(TINY, num_devices="all", distributed=True)

@@ -26,7 +26,8 @@ from hopper_mjx.config import to_dict
 from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, HopperEnv
 from hopper_mjx.policy import LinearPolicy, PolicyFileError, load_policy, save_policy
 from hopper_mjx.rollout import device_mesh
-from hopper_mjx.train import TrainingInterrupted, _checkpoint_tree, build, is_finished, read_metrics, train
+from hopper_mjx.run_folder import RunFolder, read_metrics
+from hopper_mjx.train import Progress, TrainingInterrupted, build, start, train
 
 RUNNER = Path(__file__).with_name("fault_runner.py")
 CRASHES = {
@@ -159,7 +160,7 @@ def test_ctrl_c_or_sigterm_finishes_the_iteration_writes_a_checkpoint_and_says_h
     assert _metric_lines(run) == [1, 2, 3] and checkpoint_steps(run) == [2, 3]
     with np.load(run / "policy_final.npz") as f:
         assert json.loads(str(f["info"])) == {"iteration": 3, "episodes": 12, "finished": False}
-    assert (run / "policy_best.npz").exists() and not is_finished(run)
+    assert (run / "policy_best.npz").exists() and not RunFolder(run).is_finished()
     _same_run(run, train(TINY, run, resume=True), uninterrupted)
 
 
@@ -204,11 +205,10 @@ def test_same_config_and_seed_give_the_same_metrics(uninterrupted, tmp_path: Pat
 # --- Damaged checkpoints ------------------------------------------------------------------------------
 
 
-def _forge(step_dir: Path, edit: Callable[[dict], dict]) -> None:
+def _forge(step_dir: Path, edit: Callable[[Progress], Progress]) -> None:
     """Replace a committed checkpoint by a well-formed one holding `edit(a valid tree)`."""
     _, ars, _ = build(TINY)
-    state = ars.init(TINY.seed)
-    tree = edit(_checkpoint_tree(state, ars.policy(state), jnp.asarray(0.0)))
+    tree = edit(dataclasses.replace(start(ars, TINY.seed), best_score=jnp.asarray(0.0)))
     forge = step_dir.parent.parent / "forge"
     manager = ocp.CheckpointManager(forge)
     manager.save(int(step_dir.name), args=ocp.args.StandardSave(tree))
@@ -231,18 +231,18 @@ def _remove_data(step_dir: Path) -> None:
 
 
 def _wrong_shapes(step_dir: Path) -> None:
-    def edit(tree: dict) -> dict:
-        state = tree["state"]
-        tree["state"] = dataclasses.replace(state, weights=jnp.zeros((ACTION_SIZE, OBS_SIZE - 1)))
-        return tree
+    def edit(tree: Progress) -> Progress:
+        return dataclasses.replace(
+            tree, state=dataclasses.replace(tree.state, weights=jnp.zeros((ACTION_SIZE, OBS_SIZE - 1)))
+        )
 
     _forge(step_dir, edit)
 
 
 def _non_finite(step_dir: Path) -> None:
-    def edit(tree: dict) -> dict:
-        tree["state"] = dataclasses.replace(tree["state"], weights=jnp.full((ACTION_SIZE, OBS_SIZE), jnp.nan))
-        return tree
+    def edit(tree: Progress) -> Progress:
+        nan = jnp.full((ACTION_SIZE, OBS_SIZE), jnp.nan)
+        return dataclasses.replace(tree, state=dataclasses.replace(tree.state, weights=nan))
 
     _forge(step_dir, edit)
 

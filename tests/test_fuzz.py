@@ -109,11 +109,8 @@ _PLAUSIBLE = {
     "env.max_speed": st.floats(0.0, 1000.0),
     "ars.num_directions": st.integers(1, 64),
     "ars.top_directions": st.integers(1, 64),
-    "ars.reward_shift": st.floats(-2.0, 2.0),
     "ars.action_scale": st.floats(0.0, 1e-3),
     "ars.chunk_control_steps": st.integers(1, 200),
-    "ars.rollout_horizon_steps": st.none() | st.integers(1, 30000),
-    "ars.curriculum_start_height": st.none() | st.floats(0.0, 2.0),
 }
 
 
@@ -296,7 +293,7 @@ def _env(params) -> HopperEnv:
 
 @functools.cache
 def _ars(env_params, ars_cfg, num_devices: int) -> ARS:
-    return ARS(_env(env_params), ars_cfg, device_mesh(num_devices), env_params.drop_height)
+    return ARS(_env(env_params), ars_cfg, device_mesh(num_devices))
 
 
 def assert_runnable(cfg: TrainConfig) -> None:
@@ -316,8 +313,7 @@ def assert_runnable(cfg: TrainConfig) -> None:
     assert cfg.iterations * 2 * n <= INT32_MAX  # ARSState.episodes
     assert cfg.env.horizon_steps <= INT32_MAX  # State.steps < horizon_steps
     assert env.action_repeat <= cfg.env.horizon_steps
-    horizon = min(cfg.ars.rollout_horizon_steps or cfg.env.horizon_steps, cfg.env.horizon_steps)
-    steps = -(-horizon // env.action_repeat)  # whole control steps, then whole chunks
+    steps = -(-cfg.env.horizon_steps // env.action_repeat)  # whole control steps, then whole chunks
     steps = -(-steps // cfg.ars.chunk_control_steps) * cfg.ars.chunk_control_steps
     assert steps == ars.max_control_steps
     for devices in (1, 2, 3, MAX_DEVICES) if cfg.num_devices == "all" else (cfg.num_devices,):

@@ -12,12 +12,15 @@ import pytest
 from conftest import TINY, learning_columns
 
 from hopper_mjx import cli
+from hopper_mjx.config import from_dict, to_dict
 from hopper_mjx.config import load as load_config
-from hopper_mjx.config import to_dict
+from hopper_mjx.env import HopperTask
 from hopper_mjx.policy import LinearPolicy, load_policy
-from hopper_mjx.train import build, read_metrics, train
+from hopper_mjx.run_folder import RunFolder, read_metrics
+from hopper_mjx.train import build, iterate, start, train
 
 QUICK = Path(__file__).resolve().parent.parent / "experiments" / "configs" / "quick.json"
+SHIPPED = Path(__file__).resolve().parent.parent / "policies" / "paper.npz"
 
 
 def test_run_writes_its_outputs(uninterrupted):
@@ -65,6 +68,8 @@ def _write(path: Path, raw) -> str:
         ({"ars": {"normalize_observations": 1}}, "ars.normalize_observations: expected bool"),
         ({"num_devices": "some"}, "num_devices"),
         ({"env": []}, "env: expected a JSON object"),
+        ({"ars": {"reward_shift": 0.5}}, "ars.reward_shift: this option was removed"),
+        ({"ars": {"curriculum_start_height": 0.2}}, "ars.curriculum_start_height: this option was removed"),
     ],
 )
 def test_bad_config_exits_2_naming_the_key_and_writes_nothing(tmp_path, capsys, raw, key):
@@ -75,6 +80,15 @@ def test_bad_config_exits_2_naming_the_key_and_writes_nothing(tmp_path, capsys, 
     assert code == 2
     assert key in err and err.count("\n") == 1, err
     assert not out.exists()
+
+
+def test_configs_stored_before_the_removed_options_still_load():
+    """The shipped policy's config names the removed options at their no-op values: it loads, and
+    equals the same config without them."""
+    _, stored = load_policy(SHIPPED)
+    assert stored["ars"]["reward_shift"] == 0.0 and "curriculum_increment" in stored["ars"]
+    trimmed = {**stored, "ars": {k: v for k, v in stored["ars"].items() if k in to_dict(TINY)["ars"]}}
+    assert from_dict(stored) == from_dict(trimmed)
 
 
 def test_unreadable_config_exits_2(tmp_path, capsys):
@@ -118,3 +132,44 @@ def test_overwrite_says_what_it_deletes_and_starts_over(uninterrupted, tmp_path,
     assert cli.main(["train", "--config", cfg, "--out", str(run), "--overwrite"]) == 0
     assert f"--overwrite: deleting the run in {run}" in capsys.readouterr().err
     assert learning_columns(read_metrics(run / "metrics.jsonl")) == learning_columns(uninterrupted[1])
+
+
+def test_the_loop_alone_gives_the_runs_rows_and_policy_and_writes_nothing(
+    uninterrupted, tmp_path, monkeypatch
+):
+    """`iterate`, without a run folder: the same learning metrics and final W as `train`'s run of the
+    same config, the last step marked last, and no file written anywhere."""
+    out, rows = uninterrupted
+    monkeypatch.chdir(tmp_path)
+    env, ars, evaluate = build(TINY)
+    steps = list(iterate(TINY, env, ars, evaluate, start(ars, TINY.seed)))
+    assert learning_columns([s.row for s in steps]) == learning_columns(rows)
+    assert [s.last for s in steps] == [False] * (len(steps) - 1) + [True]
+    final, _ = load_policy(out / "policy_final.npz")
+    np.testing.assert_array_equal(ars.policy(steps[-1].progress.state).weights, final.weights)
+    assert not list(tmp_path.iterdir())
+
+
+def test_run_folder_round_trips_metrics_checkpoints_and_policies(tmp_path):
+    _, ars, _ = build(TINY)
+    progress = start(ars, TINY.seed)
+    progress = dataclasses.replace(
+        progress, state=dataclasses.replace(progress.state, weights=progress.state.weights + 0.25)
+    )
+    run = RunFolder(tmp_path / "run")
+    run.start(TINY, resume=False)
+    run.open_metrics([{"iteration": 1}])
+    run.append({"iteration": 2})
+    run.open_checkpoints()
+    run.save_checkpoint(2, progress)
+    run.close()
+    assert read_metrics(run.metrics_path) == [{"iteration": 1}, {"iteration": 2}]
+    assert run.saved_config() == TINY
+    step, restored = RunFolder(tmp_path / "run").restore(start(ars, TINY.seed))
+    assert step == 2
+    np.testing.assert_array_equal(restored.state.weights, progress.state.weights)
+    env = HopperTask(TINY.env)
+    for finished in (False, True):
+        run.export(TINY, env, ars.policy(restored.state), {"finished": finished}, restored.best, 1.5)
+        assert run.is_finished() == finished
+    assert load_policy(run.path / "policy_best.npz")[0].weights.shape == (8, 44)

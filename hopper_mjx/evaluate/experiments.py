@@ -1,0 +1,300 @@
+"""The paper's evaluations of a trained policy, against the LQR and the do-nothing baselines.
+
+Each experiment writes a figure (PNG), a summary table (CSV) and the raw numbers (JSON) into one folder:
+
+- `heights` (paper Fig. 4): episode length against the drop height;
+- `frequency` (Fig. 5): the policy, trained at one control rate, run at lower rates;
+- `perturbation`: success against the size of the seeded start perturbation;
+- `long`: a few episodes of the whole horizon (10 minutes by default), traced at a reduced rate;
+- `frames` (Fig. 3): rendered frames of one drop, as a strip and a GIF.
+
+`EXPERIMENTS` is the registry the command line reads its choices and defaults from. Every experiment
+runs on either engine (`hopper_mjx.evaluate.engine`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from hopper_mjx.evaluate.engine import CONTROLLERS, AnyEvaluator, Conditions
+from hopper_mjx.evaluate.reporting import (
+    plot_long,
+    plot_strip,
+    plot_sweep,
+    reached,
+    write_csv,
+    write_gif,
+    write_outputs,
+)
+from hopper_mjx.native import NativeEvaluator
+from hopper_mjx.policy import LinearPolicy
+from hopper_mjx.render import render_frames
+
+HEIGHTS_M = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
+HOLDS = (1, 2, 3, 4, 5, 8, 10)  # control steps per decision: 1000, 500, 333, 250, 200, 125, 100 Hz
+SCALES = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
+LONG_HORIZON_STEPS = 600_000  # 10 minutes of 1 ms steps
+# 10 records per simulated second: 10 minutes is 6001 records (about 1.6 MB) per episode.
+LONG_RECORD_S = 0.1
+# Frames: a 3 s trace at 50 frames per second covers the fall, the landing and the settling; the GIF
+# plays it at half speed, since the landing is over in tens of milliseconds.
+FRAMES_RECORD_S = 0.02
+FRAMES_SECONDS = 3.0
+STRIP_AFTER_TOUCHDOWN_S = (0.03, 0.1, 0.3, 1.0)
+
+
+def _sweep(
+    evaluator: AnyEvaluator,
+    policy: LinearPolicy,
+    conditions: Conditions,
+    controllers: Sequence[str],
+    episodes: int,
+    seed: int,
+) -> dict[str, np.ndarray]:
+    """One batch per controller, so a baseline that falls early stops its batch early."""
+    return {c: evaluator.lengths(policy, c, conditions, episodes, seed) for c in controllers}
+
+
+def _meta(evaluator: AnyEvaluator, experiment: str, episodes: int, seed: int) -> dict[str, Any]:
+    p = evaluator.env.params
+    return {
+        "experiment": experiment,
+        "engine": "native" if isinstance(evaluator, NativeEvaluator) else "mjx",
+        "episodes": episodes,
+        "seed": seed,
+        "horizon_s": evaluator.horizon_s,
+        "control_frequency_hz": p.control_frequency_hz,
+        "drop_height_m": p.drop_height,
+        "start_tilt_deg": p.start_tilt_deg,
+        "start_ang_vel": p.start_ang_vel,
+    }
+
+
+def heights_experiment(
+    evaluator: AnyEvaluator,
+    policy: LinearPolicy,
+    out: Path,
+    episodes: int = 10,
+    seed: int = 0,
+    heights: Sequence[float] = HEIGHTS_M,
+) -> list[dict[str, Any]]:
+    """Episode length against the drop height (paper Fig. 4) for the policy, the LQR and doing nothing."""
+    conditions = Conditions.grid(len(heights), evaluator.env.params.drop_height, heights=heights)
+    results = _sweep(evaluator, policy, conditions, CONTROLLERS, episodes, seed)
+    meta = _meta(evaluator, "heights", episodes, seed)
+    table = write_outputs(out, "heights", "height_m", list(heights), results, meta)
+    plot_sweep(
+        out / "heights.png",
+        np.asarray(heights),
+        results,
+        evaluator.horizon_s,
+        "drop height (m)",
+        f"episode length against drop height ({episodes} seeded episodes each)",
+    )
+    return table
+
+
+def frequency_experiment(
+    evaluator: AnyEvaluator,
+    policy: LinearPolicy,
+    out: Path,
+    episodes: int = 10,
+    seed: int = 0,
+    holds: Sequence[int] = HOLDS,
+) -> list[dict[str, Any]]:
+    """Episode length against the control rate (paper Fig. 5): the policy decides every k-th control
+    step of its own rate and holds its target between, k = `holds`; the LQR likewise."""
+    conditions = Conditions.grid(len(holds), evaluator.env.params.drop_height, holds=holds)
+    results = _sweep(evaluator, policy, conditions, CONTROLLERS, episodes, seed)
+    hz = evaluator.env.params.control_frequency_hz / np.asarray(holds, float)
+    meta = {**_meta(evaluator, "frequency", episodes, seed), "holds": list(holds)}
+    table = write_outputs(out, "frequency", "control_hz", [round(float(f), 3) for f in hz], results, meta)
+    plot_sweep(
+        out / "frequency.png",
+        np.arange(len(holds)),
+        results,
+        evaluator.horizon_s,
+        "control frequency (Hz)",
+        f"episode length against control rate ({episodes} seeded episodes each)",
+        ticks=[f"{f:.0f}" for f in hz],
+    )
+    return table
+
+
+def perturbation_experiment(
+    evaluator: AnyEvaluator,
+    policy: LinearPolicy,
+    out: Path,
+    episodes: int = 10,
+    seed: int = 0,
+    scales: Sequence[float] = SCALES,
+) -> list[dict[str, Any]]:
+    """Success against the start perturbation: scale s bounds the start tilt by s * start_tilt_deg and
+    the rotation rate by s * start_ang_vel. The zero policy is left out: it falls at the task's start."""
+    conditions = Conditions.grid(len(scales), evaluator.env.params.drop_height, scales=scales)
+    results = _sweep(evaluator, policy, conditions, ("policy", "lqr"), episodes, seed)
+    meta = _meta(evaluator, "perturbation", episodes, seed)
+    table = write_outputs(out, "perturbation", "scale", list(scales), results, meta)
+    p = evaluator.env.params
+    plot_sweep(
+        out / "perturbation.png",
+        np.arange(len(scales)),
+        results,
+        evaluator.horizon_s,
+        f"perturbation scale s: tilt up to s x {p.start_tilt_deg:g} deg, rate up to s x "
+        f"{p.start_ang_vel:g} rad/s",
+        f"success against start perturbation ({episodes} seeded episodes each)",
+        ticks=[f"{s:g}" for s in scales],
+    )
+    return table
+
+
+def long_experiment(
+    evaluator: AnyEvaluator, policy: LinearPolicy, out: Path, episodes: int = 4, seed: int = 0
+) -> list[dict[str, Any]]:
+    """The policy for the environment's whole horizon (10 minutes on the CLI's default), traced every
+    LONG_RECORD_S: does it stay up, and what state does it settle into?"""
+    env = evaluator.env
+    every = max(1, round(LONG_RECORD_S / (env.action_repeat * env.dt)))
+    count = math.ceil(env.params.horizon_steps / (every * env.action_repeat))
+    lengths, records = evaluator.trace(policy, episodes, seed, every, count)
+    t = np.arange(count + 1) * every * env.action_repeat * env.dt
+    alive = t[None, :] <= lengths[:, None] + 1e-9
+    out.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out / "long_trace.npz", t_s=t, lengths_s=lengths, alive=alive, **records)
+    record_bytes = sum(v.nbytes for v in records.values())
+
+    last = t >= t[-1] - min(60.0, t[-1] / 2)  # the final minute (or half) of the horizon
+    table = []
+    for e in range(episodes):
+        leg, frame, obs = records["leg_tilt_deg"][e], records["frame_tilt_deg"][e], records["obs"][e]
+        keep = last & alive[e]
+        speeds = np.linalg.norm(obs[:, 26:44].reshape(-1, 6, 3), axis=2).max(1)
+        table.append(
+            {
+                "episode": e,
+                "length_s": float(lengths[e]),
+                "stays_up": bool(reached(lengths[e], evaluator.horizon_s)),
+                "max_leg_tilt_deg": float(leg[alive[e]].max()),
+                "max_frame_tilt_deg": float(frame[alive[e]].max()),
+                "final_leg_tilt_deg_mean": float(leg[keep].mean()) if keep.any() else math.nan,
+                "final_node_speed_max": float(speeds[keep].max()) if keep.any() else math.nan,
+                "final_yaw_deg": float(records["yaw_deg"][e][alive[e]][-1]),
+                "final_rest_lengths_m": " ".join(f"{x:.5f}" for x in obs[alive[e]][-1, :8]),
+            }
+        )
+    write_csv(out / "long.csv", table)
+    meta = {
+        **_meta(evaluator, "long", episodes, seed),
+        "record_every_s": float(t[1] - t[0]),
+        "records_per_episode": count + 1,
+        "recorded_bytes": record_bytes,
+        "episodes_table": table,
+    }
+    (out / "long.json").write_text(json.dumps(meta, indent=1) + "\n")
+    plot_long(out / "long.png", t, records, alive, evaluator)
+    return table
+
+
+def _foot_gaps(model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
+    """Height (m) of the foot cap's lowest point above the floor, per recorded qpos."""
+    data = mujoco.MjData(model)
+    foot, radius = model.site("n4").id, model.geom("n4").size[0]
+    gaps = []
+    for q in qpos:
+        data.qpos[:] = q
+        mujoco.mj_kinematics(model, data)
+        gaps.append(data.site_xpos[foot, 2] - radius)
+    return np.array(gaps)
+
+
+def strip_indices(t: np.ndarray, gaps: np.ndarray, length_s: float) -> list[int]:
+    """Record indices for the strip: the drop, mid-fall, touchdown, then STRIP_AFTER_TOUCHDOWN_S after it
+    and the end of the trace (or of the episode, if it fell)."""
+    end = int(np.searchsorted(t, min(length_s, t[-1]), side="right")) - 1
+    touch = int(np.argmax(gaps <= 1e-3)) if np.any(gaps <= 1e-3) else end
+    times = [0.0, t[touch] / 2, t[touch], *(t[touch] + s for s in STRIP_AFTER_TOUCHDOWN_S), t[end]]
+    return sorted({min(int(np.argmin(np.abs(t - x))), end) for x in times})
+
+
+def frames_experiment(
+    evaluator: AnyEvaluator,
+    policy: LinearPolicy,
+    out: Path,
+    seed: int = 0,
+    width: int = 320,
+    height: int = 240,
+) -> list[dict[str, Any]]:
+    """One seeded drop of the policy (paper Fig. 3): qpos and rest lengths recorded in the jitted
+    rollout at 1 / FRAMES_RECORD_S frames per second, then rendered natively."""
+    env = evaluator.env
+    every = max(1, round(FRAMES_RECORD_S / (env.action_repeat * env.dt)))
+    seconds = min(FRAMES_SECONDS, evaluator.horizon_s)
+    count = max(1, math.ceil(seconds / (every * env.action_repeat * env.dt)))
+    lengths, records = evaluator.trace(policy, 1, seed, every, count)
+    t = np.arange(count + 1) * every * env.action_repeat * env.dt
+    shown = t <= lengths[0] + 1e-9
+    qpos, act = records["qpos"][0][shown], records["act"][0][shown]
+    t = t[shown]
+    gaps = _foot_gaps(env.mj_model, qpos)
+    images = render_frames(env.mj_model, qpos, act, width=width, height=height)
+
+    out.mkdir(parents=True, exist_ok=True)
+    picks = strip_indices(t, gaps, float(lengths[0]))
+    window = count * every * env.action_repeat * env.dt
+    if reached(lengths[0], evaluator.horizon_s):
+        fate = f"reached the {evaluator.horizon_s:g} s horizon"
+    elif lengths[0] < window - 1e-9:
+        fate = f"fell at {lengths[0]:.2f} s"
+    else:
+        fate = f"upright for the {window:g} s shown"
+    title = f"the policy, dropped from {env.params.drop_height:g} m (seed {seed}): {fate}"
+    plot_strip(out / "frames.png", [images[i] for i in picks], t[picks], gaps[picks], title)
+    write_gif(out / "frames.gif", images, t)
+
+    tilts = ("leg_tilt_deg", "frame_tilt_deg")
+    table = [
+        {"frame": int(i), "t_s": float(t[i]), "foot_gap_m": float(gaps[i])}
+        | {k: float(records[k][0][i]) for k in tilts}
+        for i in picks
+    ]
+    write_csv(out / "frames.csv", table)
+    return table
+
+
+@dataclasses.dataclass(frozen=True)
+class Experiment:
+    """One entry of the registry: how to run it, its default episode count, the horizon it runs for
+    (None: the task's own), and the condition column whose breaking points the command line prints."""
+
+    run: Callable[..., list[dict[str, Any]]]
+    episodes: int | None
+    horizon_steps: int | None = None
+    breaking_column: str | None = None
+
+
+EXPERIMENTS: dict[str, Experiment] = {
+    "heights": Experiment(heights_experiment, 10, breaking_column="height_m"),
+    "frequency": Experiment(frequency_experiment, 10),
+    "perturbation": Experiment(perturbation_experiment, 10, breaking_column="scale"),
+    "long": Experiment(long_experiment, 4, horizon_steps=LONG_HORIZON_STEPS),
+    "frames": Experiment(frames_experiment, None),
+}
+
+
+def run_experiment(
+    name: str, evaluator: AnyEvaluator, policy: LinearPolicy, out: Path, episodes: int | None, seed: int
+) -> list[dict[str, Any]]:
+    """Run EXPERIMENTS[name] with `episodes` (None: its default; `frames` shows one episode)."""
+    experiment = EXPERIMENTS[name]
+    if experiment.episodes is None:
+        return experiment.run(evaluator, policy, out, seed=seed)
+    return experiment.run(evaluator, policy, out, episodes=episodes or experiment.episodes, seed=seed)
