@@ -167,7 +167,7 @@ class ARS:
             cfg.chunk_control_steps,
         )
 
-        returns = out.lengths.astype(jnp.float32)
+        returns = out.length_steps.astype(jnp.float32)
         ascent, sigma = ascent_direction(deltas, returns[:n], returns[n:], cfg.top_directions)
         # optax minimises: hand it the negated ascent direction.
         updates, opt_state = self.optimizer.update(-ascent, state.opt_state, state.weights)
@@ -184,7 +184,7 @@ class ARS:
             (state.weights, state.normalizer, state.opt_state),
         )
 
-        mean_len_s = out.lengths.mean() * env.dt
+        mean_len_s = out.length_steps.mean() * env.dt
         new_state = ARSState(
             weights=weights,
             normalizer=normalizer,
@@ -195,8 +195,8 @@ class ARS:
         )
         metrics = {
             "mean_length_s": mean_len_s,
-            "max_length_s": out.lengths.max() * env.dt,
-            "sim_steps": out.lengths.sum(),
+            "max_length_s": out.length_steps.max() * env.dt,
+            "sim_steps": out.length_steps.sum(),
             "sim_steps_computed": out.computed_steps.sum(),
             "sigma_returns": sigma,
             "diverged_episodes": out.diverged.sum(),

@@ -5,7 +5,7 @@ the same MJCF with `mujoco.mj_step` in double precision, with the action, hold a
 computed by the same `HopperTask` functions on numpy and the observation by MuJoCo's kinematics
 (`NativeObserver`, checked against `HopperTask.observation`), from the same seeded starts (drawn by the
 MJX environment's `reset` and cast to float64). `NativeEvaluator` answers the MJX `Evaluator`'s
-`lengths` and `trace`, so every experiment of `hopper_mjx.evaluate` runs on either engine.
+`lengths_s` and `trace`, so every experiment of `hopper_mjx.evaluate` runs on either engine.
 
 Episodes run one per task in worker processes (spawned: they import no JAX backend), as many as the
 cores this process may use; the Python loop costs about 70 us per 1 ms step (36 us of it the
@@ -192,7 +192,7 @@ def _run(args: tuple[NativePolicy, EpisodeSpec, int]) -> tuple[int, dict[str, np
 
 
 class NativeEvaluator:
-    """The MJX `Evaluator`'s interface (`lengths`, `trace`, `env`, `horizon_s`) on native MuJoCo."""
+    """The MJX `Evaluator`'s interface (`lengths_s`, `trace`, `env`, `horizon_s`) on native MuJoCo."""
 
     engine = "native"
 
@@ -224,7 +224,7 @@ class NativeEvaluator:
         ) as pool:
             return list(pool.map(_run, jobs, chunksize=max(1, len(jobs) // (8 * self.workers))))
 
-    def lengths(
+    def lengths_s(
         self, policy: LinearPolicy, controller: str, conditions, episodes: int, seed: int
     ) -> np.ndarray:
         """Episode lengths (s), shape (conditions, episodes), from the seeds the MJX evaluator uses."""

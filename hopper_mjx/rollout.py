@@ -34,11 +34,11 @@ Each size is one more compiled copy of the step in every jitted rollout."""
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
 class RolloutStats:
-    """Per-rollout lengths (the return: +1 per upright step) and numerical-fault flags, the simulation
+    """Per-rollout lengths in simulation steps (the return: +1 per upright step) and numerical-fault flags, the simulation
     steps each device computed (live episodes only, in whole loops of chunk steps), and the statistics
     of the states visited: per rollout from `rollout`, summed over the batch by `simulate`."""
 
-    lengths: jax.Array
+    length_steps: jax.Array
     diverged: jax.Array
     computed_steps: jax.Array
     obs_count: jax.Array
@@ -168,7 +168,7 @@ def rollout(
         env, policy, params, state0, stats_centre, chunk, loops, group_sizes
     )
     return RolloutStats(
-        lengths=state.steps,
+        length_steps=state.steps,
         diverged=state.diverged,
         computed_steps=computed[None],
         obs_count=count,
@@ -256,7 +256,7 @@ def simulate(
     count, total, total_sq = (_fixed_order_sum(x) for x in gathered)
     return dataclasses.replace(
         out,
-        lengths=out.lengths[:n],
+        length_steps=out.length_steps[:n],
         diverged=out.diverged[:n],
         obs_count=count,
         obs_sum=total,
@@ -309,7 +309,7 @@ def make_row_evaluator(
 
     def evaluate(params, rngs: jax.Array, heights: jax.Array, scales: jax.Array) -> jax.Array:
         zero = jnp.zeros(env.observation_size)
-        return simulate(mesh, env, policy, params, rngs, heights, zero, max_steps, chunk, scales).lengths
+        return simulate(mesh, env, policy, params, rngs, heights, zero, max_steps, chunk, scales).length_steps
 
     # Replicated result: every process of a multi-process run can read all episodes' lengths.
     return jax.jit(evaluate, out_shardings=NamedSharding(mesh, PartitionSpec()))

@@ -59,7 +59,7 @@ def test_native_and_mjx_evaluators_give_the_same_episodes() -> None:
     conditions = ev.Conditions.grid(2, params.drop_height, holds=[1, 2])
     policy = LinearPolicy.zero()
     for controller in ("zero", "lqr"):
-        a = mjx_ev.lengths(policy, controller, conditions, 4, seed=0)
-        b = native_ev.lengths(policy, controller, conditions, 4, seed=0)
+        a = mjx_ev.lengths_s(policy, controller, conditions, 4, seed=0)
+        b = native_ev.lengths_s(policy, controller, conditions, 4, seed=0)
         np.testing.assert_allclose(a, b, atol=2e-3)
         assert len(np.unique(a)) >= 3  # the episodes differ from each other: the match is not trivial

@@ -53,7 +53,7 @@ def test_compaction_keeps_every_episode_and_computes_only_live_steps(batch):
     )
     lengths = np.asarray(final.steps)
     assert lengths.max() == HORIZON and lengths.min() < HORIZON / 4  # the spread the test is about
-    np.testing.assert_array_equal(out.lengths, lengths)
+    np.testing.assert_array_equal(out.length_steps, lengths)
     np.testing.assert_array_equal(out.diverged, final.diverged)
 
     use = ~np.asarray(done)  # (row, step): the states an episode visited while upright

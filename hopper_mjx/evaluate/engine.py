@@ -11,7 +11,7 @@ between decisions a row's action is the one that keeps the previous target (`env
 so deciding every k-th control step is the environment at 1/k of its rate (`tests/test_evaluate.py`
 checks both against each other).
 
-Both engines answer `lengths` and `trace`: MJX in float32, batched (`Evaluator`), or native MuJoCo C
+Both engines answer `lengths_s` and `trace`: MJX in float32, batched (`Evaluator`), or native MuJoCo C
 in float64 (`hopper_mjx.native.NativeEvaluator`), from the same seeded starts.
 """
 
@@ -115,7 +115,7 @@ class Evaluator:
             hold=jnp.asarray(holds, jnp.int32),
         )
 
-    def lengths(
+    def lengths_s(
         self, policy: LinearPolicy, controller: str, conditions: Conditions, episodes: int, seed: int
     ) -> np.ndarray:
         """Episode lengths (s), shape (conditions, episodes), all in one batch; episode e of every

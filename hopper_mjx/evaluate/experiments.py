@@ -60,7 +60,7 @@ def _sweep(
     seed: int,
 ) -> dict[str, np.ndarray]:
     """One batch per controller, so a baseline that falls early stops its batch early."""
-    return {c: evaluator.lengths(policy, c, conditions, episodes, seed) for c in controllers}
+    return {c: evaluator.lengths_s(policy, c, conditions, episodes, seed) for c in controllers}
 
 
 def _meta(evaluator: AnyEvaluator, experiment: str, episodes: int, seed: int) -> dict[str, Any]:
