@@ -34,9 +34,10 @@ Each size is one more compiled copy of the step in every jitted rollout."""
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
 class RolloutStats:
-    """Per-rollout lengths in simulation steps (the return: +1 per upright step) and numerical-fault flags, the simulation
-    steps each device computed (live episodes only, in whole loops of chunk steps), and the statistics
-    of the states visited: per rollout from `rollout`, summed over the batch by `simulate`."""
+    """Per-rollout lengths in simulation steps (the return: +1 per upright step) and numerical-fault
+    flags, the simulation steps each device computed (live episodes only, in whole loops of chunk
+    steps), and the statistics of the states visited: per rollout from `rollout`, summed over the batch
+    by `simulate`."""
 
     length_steps: jax.Array
     diverged: jax.Array
