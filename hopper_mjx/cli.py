@@ -244,6 +244,23 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
                 )
 
 
+def _cmd_view(args: argparse.Namespace) -> None:
+    from hopper_mjx.policy import PolicyFileError
+    from hopper_mjx.viewer import watch
+
+    if args.seconds is not None and args.seconds <= 0:
+        raise UsageError(f"--seconds: must be positive, got {args.seconds}")
+    if args.hold < 1:
+        raise UsageError(f"--hold: must be at least 1, got {args.hold}")
+    try:
+        stood = watch(args.policy, args.seed, args.seconds, args.hold, args.record)
+    except PolicyFileError as err:
+        raise UsageError(str(err)) from None
+    where = f"; video in {args.record}" if args.record else ""
+    decides = f"deciding every {args.hold} control steps"
+    print(f"the policy stood {stood:.2f} s (seed {args.seed}, {decides}){where}")
+
+
 def _cmd_export(args: argparse.Namespace) -> None:
     run = Path(args.run)
     if not (run / "config.json").exists():
@@ -305,6 +322,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("export", help="write a run's policy files from its newest checkpoint")
     p.add_argument("run", help="run folder")
     p.set_defaults(func=_cmd_export)
+    p = sub.add_parser("view", help="watch a policy in MuJoCo's viewer, or record it to an MP4")
+    p.add_argument("--policy", required=True, help="policy file (.npz), e.g. policies/paper.npz")
+    p.add_argument("--seed", type=int, default=0, help="seed of the start (as in evaluate)")
+    p.add_argument("--seconds", type=float, help="shorter than the task's horizon")
+    p.add_argument("--hold", type=int, default=1, help="decide every k-th control step, hold between")
+    p.add_argument("--record", metavar="FILE.mp4", help="render offscreen to this MP4 instead of a window")
+    p.set_defaults(func=_cmd_view)
     p = sub.add_parser("sweep", help="train every combination of a sweep file (skips finished runs)")
     p.add_argument("sweep", help="sweep JSON file (see experiments/sweeps)")
     p.add_argument("--out", required=True, help="folder for the runs and the summary")

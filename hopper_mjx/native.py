@@ -19,6 +19,7 @@ import dataclasses
 import functools
 import math
 import multiprocessing
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -151,10 +152,12 @@ def run_episode(
     spec: EpisodeSpec,
     horizon_steps: int,
     observe: NativeObserver | None = None,
+    on_step: Callable[[mujoco.MjData], bool] | None = None,
 ) -> tuple[int, dict[str, np.ndarray] | None]:
     """(simulation steps upright, trace or None) of one episode. Every `hold` control steps the
     controller decides a target, held until the next decision; a non-finite action ends the episode,
-    as does, when traced, its last record."""
+    as does, when traced, its last record. `on_step(data)` (a viewer, a recorder) sees the state after
+    every control step, the start included; returning False ends the episode there."""
     observe = observe or NativeObserver(task)
     d = mujoco.MjData(task.mj_model)
     d.qpos[:], d.qvel[:], d.act[:] = spec.qpos, spec.qvel, task.act0
@@ -162,6 +165,8 @@ def run_episode(
     obs = observe(d)
     records = [probe(task, d.qpos, d.act, obs)] if spec.every else []
     steps, control, alive = 0, 0, True
+    if on_step is not None:
+        alive = on_step(d)
     while alive and not (spec.every and len(records) > spec.count):
         if control % spec.hold == 0:
             action = _decide(task, policy, spec, d, obs)
@@ -170,6 +175,8 @@ def run_episode(
             target = task.target(d.act, action, np)
         steps, alive = control_step(task, d, target, steps, horizon_steps)
         control += 1
+        if on_step is not None and not on_step(d):
+            break
         obs = observe(d)
         if spec.every and control % spec.every == 0:
             records.append(probe(task, d.qpos, d.act, obs))

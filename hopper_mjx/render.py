@@ -152,3 +152,19 @@ def save_png(path: str | Path, image: np.ndarray) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     matplotlib.image.imsave(path, image)
     return path
+
+
+def save_mp4(path: str | Path, images: Sequence[np.ndarray], fps: float) -> Path:
+    """Write RGB uint8 images of one size as an H.264 MP4 (the ffmpeg that imageio-ffmpeg ships), which
+    every browser, slide deck and paper supplement plays; returns the path."""
+    import imageio_ffmpeg
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    height, width, _ = images[0].shape
+    writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps, macro_block_size=1)
+    writer.send(None)
+    for image in images:
+        writer.send(np.ascontiguousarray(image, dtype=np.uint8))
+    writer.close()
+    return path

@@ -6,7 +6,7 @@ Each experiment writes a figure (PNG), a summary table (CSV) and the raw numbers
 - `frequency` (Fig. 5): the policy, trained at one control rate, run at lower rates;
 - `perturbation`: success against the size of the seeded start perturbation;
 - `long`: a few episodes of the whole horizon (10 minutes by default), traced at a reduced rate;
-- `frames` (Fig. 3): rendered frames of one drop, as a strip and a GIF.
+- `frames` (Fig. 3): rendered frames of one drop, as a strip, a GIF and an MP4 (both at half speed).
 
 `EXPERIMENTS` is the registry the command line reads its choices and defaults from. Every experiment
 runs on either engine (`hopper_mjx.evaluate.engine`).
@@ -26,6 +26,7 @@ import numpy as np
 
 from hopper_mjx.evaluate.engine import CONTROLLERS, AnyEvaluator, Conditions
 from hopper_mjx.evaluate.reporting import (
+    GIF_FPS,
     plot_long,
     plot_strip,
     plot_sweep,
@@ -36,7 +37,7 @@ from hopper_mjx.evaluate.reporting import (
 )
 from hopper_mjx.native import NativeEvaluator
 from hopper_mjx.policy import LinearPolicy
-from hopper_mjx.render import render_frames
+from hopper_mjx.render import render_frames, save_mp4
 
 HEIGHTS_M = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
 HOLDS = (1, 2, 3, 4, 5, 8, 10)  # control steps per decision: 1000, 500, 333, 250, 200, 125, 100 Hz
@@ -259,6 +260,7 @@ def frames_experiment(
     title = f"the policy, dropped from {env.params.drop_height:g} m (seed {seed}): {fate}"
     plot_strip(out / "frames.png", [images[i] for i in picks], t[picks], gaps[picks], title)
     write_gif(out / "frames.gif", images, t)
+    save_mp4(out / "frames.mp4", images, fps=GIF_FPS)
 
     tilts = ("leg_tilt_deg", "frame_tilt_deg")
     table = [

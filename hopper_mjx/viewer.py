@@ -1,0 +1,108 @@
+"""Watching a policy on native MuJoCo: live in MuJoCo's interactive viewer, or recorded to an MP4.
+
+Both run the episode `hopper-mjx evaluate --engine native` runs (`native.run_episode`: the policy file's
+task, observation and action meaning, deciding every `hold` control steps), from the seeded start the
+evaluations draw for `seed`. The live viewer paces the simulation to real time and applies the pushes
+and pulls made with the mouse (double-click a body, then Ctrl + drag), so the policy can be tried
+against disturbances by hand; the episode ends when the robot falls, at the horizon, or when the
+window is closed. Recording renders offscreen (`MUJOCO_GL=egl`, no display needed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import mujoco
+import numpy as np
+
+from hopper_mjx.config import from_dict
+from hopper_mjx.env import HopperEnv
+from hopper_mjx.native import EpisodeSpec, NativeEvaluator, NativePolicy, run_episode
+from hopper_mjx.policy import load_policy
+from hopper_mjx.render import render_frames, save_mp4
+
+
+class LiveView:
+    """`run_episode`'s `on_step` for the interactive viewer: opens it on the episode's own MjData at the
+    first step, then syncs it every control step and waits so that simulated time keeps pace with the
+    wall clock; False once the window is closed."""
+
+    def __init__(self, model: mujoco.MjModel, launch: Callable[..., Any]):
+        self.model, self.launch = model, launch
+        self.handle: Any = None
+        self.t0 = 0.0
+
+    def __call__(self, data: mujoco.MjData) -> bool:
+        if self.handle is None:
+            self.handle = self.launch(self.model, data)
+            self.t0 = time.perf_counter() - data.time
+        self.handle.sync()
+        ahead = data.time - (time.perf_counter() - self.t0)
+        if ahead > 0:
+            time.sleep(ahead)
+        return bool(self.handle.is_running())
+
+    def close(self) -> None:
+        if self.handle is not None:
+            self.handle.close()
+
+
+class Recorder:
+    """`run_episode`'s `on_step` that keeps the pose and rest lengths every `every` control steps."""
+
+    def __init__(self, every: int):
+        self.every, self.count = every, 0
+        self.qpos: list[np.ndarray] = []
+        self.act: list[np.ndarray] = []
+
+    def __call__(self, data: mujoco.MjData) -> bool:
+        if self.count % self.every == 0:
+            self.qpos.append(data.qpos.copy())
+            self.act.append(data.act.copy())
+        self.count += 1
+        return True
+
+
+def watch(
+    policy_path: str | Path,
+    seed: int = 0,
+    seconds: float | None = None,
+    hold: int = 1,
+    record: str | Path | None = None,
+    fps: float = 50.0,
+    size: tuple[int, int] = (640, 480),
+    launch: Callable[..., Any] | None = None,
+) -> float:
+    """Run one episode of the policy file; returns how long it stood (s). `seconds` shortens the
+    task's horizon; `record` writes the episode to that MP4 at `fps` frames per simulated second
+    instead of opening the viewer (`launch`: `mujoco.viewer.launch_passive` unless given)."""
+    policy, raw = load_policy(policy_path)
+    params = from_dict(raw).env
+    env = HopperEnv(params)
+    if seconds is not None:
+        params = dataclasses.replace(params, horizon_steps=max(1, round(seconds / env.dt)))
+    rngs = jax.random.split(jax.random.PRNGKey(seed), 1)
+    qpos, qvel = NativeEvaluator(env, workers=1).starts(rngs, np.array([params.drop_height]), np.ones(1))
+    spec = EpisodeSpec(qpos[0], qvel[0], "policy", hold)
+    control_s = env.action_repeat * env.dt
+    if record is not None:
+        recorder = Recorder(max(1, round(1.0 / (fps * control_s))))
+        steps, _ = run_episode(env, NativePolicy.of(policy), spec, params.horizon_steps, on_step=recorder)
+        frames = render_frames(env.mj_model, recorder.qpos, recorder.act, width=size[0], height=size[1])
+        save_mp4(record, frames, fps=1.0 / (recorder.every * control_s))
+        return steps * env.dt
+    if launch is None:
+        import mujoco.viewer
+
+        launch = mujoco.viewer.launch_passive
+    view = LiveView(env.mj_model, launch)
+    try:
+        steps, _ = run_episode(env, NativePolicy.of(policy), spec, params.horizon_steps, on_step=view)
+    finally:
+        view.close()
+    return steps * env.dt
