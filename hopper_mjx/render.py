@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -163,7 +164,10 @@ def save_mp4(path: str | Path, images: Sequence[np.ndarray], fps: float) -> Path
     path.parent.mkdir(parents=True, exist_ok=True)
     height, width, _ = images[0].shape
     writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps, macro_block_size=1)
-    writer.send(None)
+    with warnings.catch_warnings():
+        # subprocess forks and at once execs ffmpeg: JAX's warning about forking its threads is moot.
+        warnings.filterwarnings("ignore", "os.fork", RuntimeWarning)
+        writer.send(None)
     for image in images:
         writer.send(np.ascontiguousarray(image, dtype=np.uint8))
     writer.close()

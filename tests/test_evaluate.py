@@ -11,6 +11,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+import imageio_ffmpeg
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -182,6 +183,10 @@ def test_frames_show_the_drop_to_the_landing(outputs) -> None:
     assert (out / "frames.png").stat().st_size > 10_000
     with PIL.Image.open(out / "frames.gif") as gif:
         assert gif.n_frames > len(rows) and gif.size == (320, 240)
+        gif_frames = gif.n_frames
+    video = imageio_ffmpeg.read_frames(str(out / "frames.mp4"))
+    meta = next(video)
+    assert tuple(meta["size"]) == (320, 240) and sum(1 for _ in video) == gif_frames
 
 
 def test_strip_picks_drop_touchdown_and_stance() -> None:
