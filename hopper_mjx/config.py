@@ -75,12 +75,14 @@ class ARSConfig:
     `action_scale` maps the policy's output to the action's metres (`env.action_meaning`): 0.01 makes
     W x ~ 1 a 1 cm target offset for "target" (the rest lengths span 12 cm); for "change" 3e-4 made
     W x ~ 1 full motor speed at 1000 Hz (0.3 mm per 1 ms). Either way W stays of order one.
+    The defaults are paper.json's: step 0.05 and noise 0.1, affordable once the search is symmetric
+    (the paper's 0.02 / 0.03 left plain and symmetric ARS below 1.5 s for thousands of episodes here).
     """
 
     num_directions: int = 32
     top_directions: int = 16
-    step_size: float = 0.02
-    noise_std: float = 0.03
+    step_size: float = 0.05
+    noise_std: float = 0.1
     normalize_observations: bool = True
     symmetric_policy: bool = True
     action_scale: float = 0.01
