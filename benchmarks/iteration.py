@@ -4,12 +4,12 @@ Prints one markdown table. For each device count (each in its own process, since
 device count at start-up) it measures, at the batch of one iteration (2N rollouts):
   raw        jit(vmap(scan(env.step))) with a zero action: the stepping rate with no policy, no
              normaliser statistics and no early stopping;
-  iteration  the jitted ARS iteration: "computed" counts every environment-step the batch simulated
-             (episodes that had ended included), "useful" only the steps of episodes still upright.
-computed/raw is the cost of the policy, the statistics and the loop; useful/computed is what early
-stopping leaves on the table when episode lengths in one batch differ (the batch runs until its
-longest episode ends). With `--policy FILE` the iterations start from a trained policy, whose long
-episodes show the late-training regime. Medians of `--reps` timings after a warm-up.
+  iteration  the jitted ARS iteration: "computed" counts the environment steps the loop stepped
+             (live rows, in whole chunks), "useful" only the steps of episodes still upright.
+computed/raw is the cost of the policy, the statistics, the loop and its compaction (small groups of
+live rows cost more per row); useful/computed is what is left of the steps of episodes that ended
+mid-chunk. With `--policy FILE` the iterations start from a trained policy, whose long episodes show
+the late-training regime. Medians of `--reps` timings after a warm-up.
 
     python benchmarks/iteration.py [--policy runs/paper/policy_best.npz] [--reps 5]
 """
