@@ -98,7 +98,7 @@ def _build(
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
-class Progress:
+class TrainState:
     """Where a run stands between iterations: the ARS state, the best evaluated policy and its mean
     episode length (s; -1 before the first evaluation). Checkpointed as one pytree."""
 
@@ -107,9 +107,9 @@ class Progress:
     best_score: jax.Array
 
 
-def start(ars: ARS, seed: int) -> Progress:
+def start(ars: ARS, seed: int) -> TrainState:
     state = ars.init(seed)
-    return Progress(state, ars.policy(state), ars.replicate(jnp.asarray(-1.0)))
+    return TrainState(state, ars.policy(state), ars.replicate(jnp.asarray(-1.0)))
 
 
 def solved_in_a_row(rows: list[Row]) -> int:
@@ -124,11 +124,11 @@ def solved_in_a_row(rows: list[Row]) -> int:
 
 @dataclasses.dataclass
 class Step:
-    """One iteration's outcome: its metrics row, the progress after it, whether its evaluation set a
+    """One iteration's outcome: its metrics row, the training state after it, whether its evaluation set a
     new best, and whether it is the run's last (budget reached or solved)."""
 
     row: Row
-    progress: Progress
+    train_state: TrainState
     new_best: bool
     last: bool
 
@@ -138,19 +138,19 @@ def iterate(
     env: HopperEnv,
     ars: ARS,
     evaluate: Callable[..., jax.Array],
-    progress: Progress,
+    train_state: TrainState,
     solved_evals: int = 0,
 ) -> Iterator[Step]:
-    """The ARS iterations from `progress` to the end of the run, one Step each; touches no file.
+    """The ARS iterations from `train_state` to the end of the run, one Step each; touches no file.
     `solved_evals` continues a count of consecutive solved evaluations (a resumed run's)."""
     eval_heights = jnp.full((cfg.eval_episodes,), cfg.env.drop_height)
     eval_key = jax.random.PRNGKey(cfg.seed + 1)
-    first = int(progress.state.iteration)
+    first = int(train_state.state.iteration)
     if 0 < cfg.stop_when_solved <= solved_evals:  # a resumed run that had already stopped
         return
     for it in range(first, cfg.iterations):
         t0 = time.perf_counter()
-        state, m = ars.iteration(progress.state)
+        state, m = ars.iteration(train_state.state)
         m = jax.device_get(m)
         elapsed = time.perf_counter() - t0
         row: Row = {
@@ -164,26 +164,29 @@ def iterate(
             "diverged_episodes": int(m["diverged_episodes"]),
             "update_skipped": bool(m["update_skipped"]),
         }
-        progress = dataclasses.replace(progress, state=state)
+        train_state = dataclasses.replace(train_state, state=state)
         last, new_best = it + 1 == cfg.iterations, False
         if (it + 1) % cfg.eval_every == 0 or last:
             policy = ars.policy(state)
             lengths = np.asarray(evaluate(policy, jax.random.fold_in(eval_key, it + 1), eval_heights))
             row["eval_mean_s"] = float(lengths.mean() * env.dt)
             row["eval_success"] = float((lengths >= cfg.env.horizon_steps).mean())
-            if row["eval_mean_s"] > float(progress.best_score):
+            if row["eval_mean_s"] > float(train_state.best_score):
                 best_score = ars.replicate(jnp.asarray(row["eval_mean_s"]))
-                progress, new_best = dataclasses.replace(progress, best=policy, best_score=best_score), True
+                train_state = dataclasses.replace(train_state, best=policy, best_score=best_score)
+                new_best = True
             solved_evals = solved_evals + 1 if row["eval_success"] >= config_lib.SOLVED_SUCCESS else 0
             last = last or 0 < cfg.stop_when_solved <= solved_evals
         row["iteration_s"] = elapsed
         row["steps_per_s"] = row["sim_steps"] / elapsed
-        yield Step(row, progress, new_best, last)
+        yield Step(row, train_state, new_best, last)
         if last:
             return
 
 
-def _export(run: RunFolder, cfg: TrainConfig, env: HopperEnv, ars: ARS, p: Progress, finished: bool) -> None:
+def _export(
+    run: RunFolder, cfg: TrainConfig, env: HopperEnv, ars: ARS, p: TrainState, finished: bool
+) -> None:
     info = {"iteration": int(p.state.iteration), "episodes": int(p.state.episodes), "finished": finished}
     run.export(cfg, env, ars.policy(p.state), info, p.best, float(p.best_score))
 
@@ -200,8 +203,8 @@ def export_run(out_dir: str | Path) -> int:
     restored = run.restore(start(ars, cfg.seed))
     if restored is None:
         raise RunError(f"{run.path / 'checkpoints'}: no checkpoint to export")
-    step, progress = restored
-    _export(run, cfg, env, ars, progress, finished=False)
+    step, restored_state = restored
+    _export(run, cfg, env, ars, restored_state, finished=False)
     return step
 
 
@@ -228,7 +231,7 @@ def train(
     try:
         with _stop_requests() as stop:
             for step in iterate(cfg, env, ars, evaluate, now, solved_in_a_row(rows)):
-                now, it = step.progress, step.row["iteration"]
+                now, it = step.train_state, step.row["iteration"]
                 step.row["wall_s"] = time.perf_counter() - start_wall
                 run.append(step.row)
                 rows.append(step.row)

@@ -27,7 +27,7 @@ from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, HopperEnv
 from hopper_mjx.policy import LinearPolicy, PolicyFileError, load_policy, save_policy
 from hopper_mjx.rollout import device_mesh
 from hopper_mjx.run_folder import RunFolder, read_metrics
-from hopper_mjx.train import Progress, TrainingInterrupted, build, start, train
+from hopper_mjx.train import TrainingInterrupted, TrainState, build, start, train
 
 RUNNER = Path(__file__).with_name("fault_runner.py")
 CRASHES = {
@@ -205,7 +205,7 @@ def test_same_config_and_seed_give_the_same_metrics(uninterrupted, tmp_path: Pat
 # --- Damaged checkpoints ------------------------------------------------------------------------------
 
 
-def _forge(step_dir: Path, edit: Callable[[Progress], Progress]) -> None:
+def _forge(step_dir: Path, edit: Callable[[TrainState], TrainState]) -> None:
     """Replace a committed checkpoint by a well-formed one holding `edit(a valid tree)`."""
     _, ars, _ = build(TINY)
     tree = edit(dataclasses.replace(start(ars, TINY.seed), best_score=jnp.asarray(0.0)))
@@ -231,7 +231,7 @@ def _remove_data(step_dir: Path) -> None:
 
 
 def _wrong_shapes(step_dir: Path) -> None:
-    def edit(tree: Progress) -> Progress:
+    def edit(tree: TrainState) -> TrainState:
         return dataclasses.replace(
             tree, state=dataclasses.replace(tree.state, weights=jnp.zeros((ACTION_SIZE, OBS_SIZE - 1)))
         )
@@ -240,7 +240,7 @@ def _wrong_shapes(step_dir: Path) -> None:
 
 
 def _non_finite(step_dir: Path) -> None:
-    def edit(tree: Progress) -> Progress:
+    def edit(tree: TrainState) -> TrainState:
         nan = jnp.full((ACTION_SIZE, OBS_SIZE), jnp.nan)
         return dataclasses.replace(tree, state=dataclasses.replace(tree.state, weights=nan))
 

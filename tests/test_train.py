@@ -146,7 +146,7 @@ def test_the_loop_alone_gives_the_runs_rows_and_policy_and_writes_nothing(
     assert learning_columns([s.row for s in steps]) == learning_columns(rows)
     assert [s.last for s in steps] == [False] * (len(steps) - 1) + [True]
     final, _ = load_policy(out / "policy_final.npz")
-    np.testing.assert_array_equal(ars.policy(steps[-1].progress.state).weights, final.weights)
+    np.testing.assert_array_equal(ars.policy(steps[-1].train_state.state).weights, final.weights)
     assert not list(tmp_path.iterdir())
 
 
