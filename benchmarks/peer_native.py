@@ -101,7 +101,7 @@ def peer_episodes(env, model, pool, datas, weights, mean, std, scale, qpos, qvel
         target = env.target(act, action, np)
         for _ in range(env.action_repeat):
             control = ((target - state[live, act_at]) / env.dt)[:, None, :]
-            out, read = pool.rollout(model, datas, state[live], control, nstep=1, skip_checks=True)
+            out, read = pool.rollout(model, datas, state[live], control, nstep=1)
             state[live], sensors[live] = out[:, 0], read[:, 0]
             ok = env.sane(state[live, qpos_at], state[live, qvel_at], np) & env.upright(
                 state[live, qpos_at], np
