@@ -109,14 +109,16 @@ def test_two_processes_equal_two_local_devices_bit_for_bit(layouts) -> None:
 def test_every_layout_gives_the_one_device_run(layouts, layout: str) -> None:
     """Against one device: the same episode lengths and evaluations, and W and the normaliser equal to
     float32 rounding; the padding rows of the 3-device layout change nothing. (XLA vectorises a batch of
-    4 rows differently from one of 2, so a row's physics can differ in the last bits; the observation
-    sums are taken in a fixed order, so that this is the only difference left.)"""
+    4 rows differently from one of 2, and the compacting loop steps a device's live rows in slices
+    whose sizes follow its share of the batch, so a row's physics can differ in the last bits; the
+    observation sums are taken in a fixed order, so that this is the only difference left. Over 4
+    iterations it reaches 4e-5 of the smallest whitening stds.)"""
     (p, rows), (p1, rows1) = _run(layouts[layout]), _run(layouts["one_device"])
     for key in ("sim_steps", "mean_length_s", "max_length_s", "eval_mean_s", "episodes", "diverged_episodes"):
         assert [r.get(key) for r in rows] == [r.get(key) for r in rows1], key
     np.testing.assert_allclose(p.weights, p1.weights, rtol=1e-6, atol=1e-7)
-    np.testing.assert_allclose(p.mean, p1.mean, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(p.std, p1.std, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(p.mean, p1.mean, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(p.std, p1.std, rtol=1e-4, atol=1e-6)
     assert np.any(p.weights != 0)
 
 
