@@ -460,7 +460,7 @@ class _NaNForHalf(ARS):
 @pytest.fixture(scope="module")
 def faulty_ars() -> ARS:
     env, _, _ = build(TINY)
-    return _NaNForHalf(env, TINY.ars, device_mesh(1), TINY.env.drop_height)
+    return _NaNForHalf(env, TINY.ars, device_mesh(1))
 
 
 def test_diverging_rollouts_are_counted_and_do_not_poison_the_update(faulty_ars: ARS) -> None:
