@@ -274,14 +274,13 @@ def _cmd_export(args: argparse.Namespace) -> None:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> None:
-    from hopper_mjx.sweep import parse_shard, plan, run_sweep
+    from hopper_mjx.sweep import in_shard, parse_shard, plan, run_sweep
 
     runs, _ = plan(args.sweep)
     index, count = parse_shard(args.shard)
     if args.dry_run:
-        for i, (name, _, _) in enumerate(runs):
-            if i % count == index:
-                print(Path(args.out) / name)
+        for _, (name, _, _) in in_shard(runs, (index, count)):
+            print(Path(args.out) / name)
         return
     if any(cfg.distributed for _, _, cfg in runs):
         raise UsageError(f"{args.sweep}: a sweep runs in one process; `distributed` is for `train`")

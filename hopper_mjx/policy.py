@@ -60,27 +60,17 @@ def save_policy(
 ) -> None:
     """Write atomically (temp file, then rename), so a crash never leaves a half-written policy."""
     with files.atomic_path(path) as tmp:
-        _write_npz(tmp, policy, config, info, interface)
-
-
-def _write_npz(
-    path: Path,
-    policy: LinearPolicy,
-    config: dict[str, Any],
-    info: dict[str, Any],
-    interface: dict[str, Any] | None,
-) -> None:
-    np.savez(
-        path,
-        format_version=np.int64(FORMAT_VERSION),
-        weights=np.asarray(policy.weights, np.float32),
-        mean=np.asarray(policy.mean, np.float32),
-        std=np.asarray(policy.std, np.float32),
-        action_scale=np.float64(policy.action_scale),
-        config=np.array(json.dumps(config)),
-        info=np.array(json.dumps(info)),
-        interface=np.array(json.dumps(interface or {})),
-    )
+        np.savez(
+            tmp,
+            format_version=np.int64(FORMAT_VERSION),
+            weights=np.asarray(policy.weights, np.float32),
+            mean=np.asarray(policy.mean, np.float32),
+            std=np.asarray(policy.std, np.float32),
+            action_scale=np.float64(policy.action_scale),
+            config=np.array(json.dumps(config)),
+            info=np.array(json.dumps(info)),
+            interface=np.array(json.dumps(interface or {})),
+        )
 
 
 def load_policy(path: str | Path) -> tuple[LinearPolicy, dict[str, Any]]:

@@ -55,14 +55,13 @@ def _run(
     stats_centre: jax.Array,
     loop_steps: int,
     max_loops: int,
-    group_sizes: tuple[int, ...],
     probe: Callable[[State], Any] | None = None,
 ) -> tuple[State, tuple[jax.Array, jax.Array, jax.Array], jax.Array, Any]:
     """The one episode loop behind `rollout` and `record`: (final states, per-row observation count /
     sum / sum of squares around `stats_centre`, steps computed, probe records or None).
 
     Each pass of a `lax.while_loop` first sorts the rows so the live ones come first (compaction), then
-    steps only those, `loop_steps` control steps at a time, in slices of `group_sizes` (a live batch of
+    steps only those, `loop_steps` control steps at a time, in slices of GROUP_SIZES (a live batch of
     21 runs as 16 + 4 + 1), and stops once every row has ended or after `max_loops` passes. Done rows
     are never stepped again, so computed steps follow the live episodes instead of the longest one;
     each row's own arithmetic is the same as in a full batch. Sums skip done and non-finite states.
@@ -70,8 +69,6 @@ def _run(
     original order: records of shape (row, max_loops + 1, ...); a row that has ended repeats its final
     state, and passes after the last live row ended stay zero.
     """
-    if group_sizes[-1] != 1 or list(group_sizes) != sorted(set(group_sizes), reverse=True):
-        raise ValueError(f"group_sizes must be distinct, largest first, ending in 1: {group_sizes}")
     n = state0.steps.shape[0]
     step = jax.vmap(lambda p, s: env.step(s, policy(p, s)))
 
@@ -89,7 +86,7 @@ def _run(
 
     def step_live(p, state, acc, live):
         start = jnp.zeros((), jnp.int32)
-        for size in (s for s in group_sizes if s <= n):
+        for size in (s for s in GROUP_SIZES if s <= n):
 
             def group(g, carry, size=size, start=start):
                 state, acc = carry
@@ -154,7 +151,6 @@ def rollout(
     max_control_steps: int,
     chunk: int,
     perturbation_scales: jax.Array | None = None,
-    group_sizes: tuple[int, ...] = GROUP_SIZES,
 ) -> RolloutStats:
     """Simulate a batch of episodes (one per row of `params`/`rngs`/`heights`) until all have ended,
     `chunk` control steps per pass of `_run`'s loop, so a batch whose episodes all fall at 0.5 s costs
@@ -166,7 +162,7 @@ def rollout(
     state0 = _start(env, rngs, heights, valid, perturbation_scales)
     loops = max_control_steps // chunk
     state, (count, total, total_sq), computed, _ = _run(
-        env, policy, params, state0, stats_centre, chunk, loops, group_sizes
+        env, policy, params, state0, stats_centre, chunk, loops
     )
     return RolloutStats(
         length_steps=state.steps,
@@ -289,7 +285,7 @@ def record(
     def local(p, r, h, v):
         state0 = _start(env, r, h, v, None)
         zero = jnp.zeros(env.observation_size)
-        state, _, _, records = _run(env, policy, p, state0, zero, every, count, GROUP_SIZES, probe)
+        state, _, _, records = _run(env, policy, p, state0, zero, every, count, probe)
         return state.steps, records
 
     batch = PartitionSpec(mesh.axis_names[0])

@@ -184,6 +184,12 @@ def parse_shard(spec: str | None, environ: dict[str, str] | None = None) -> tupl
     return 0, 1
 
 
+def in_shard(runs: list[Any], shard: tuple[int, int]) -> list[tuple[int, Any]]:
+    """(position in the plan, run) of the runs that shard (index, count) trains: every count-th one."""
+    index, count = shard
+    return [(i, run) for i, run in enumerate(runs) if i % count == index]
+
+
 def run_sweep(
     path: str | Path,
     out_dir: str | Path,
@@ -198,12 +204,9 @@ def run_sweep(
     runs, solved_success = plan(path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    index, count = shard
-    for i, (name, _, cfg) in enumerate(runs):
+    for i, (name, _, cfg) in in_shard(runs, shard):
         run_dir = out / name
         prefix = f"[{i + 1}/{len(runs)}] {name}:"
-        if i % count != index:
-            continue
         if RunFolder(run_dir).is_finished():
             log(f"{prefix} finished earlier, skipped")
         else:
@@ -222,9 +225,10 @@ def write_summary(
 
     table, groups = [], {}
     for name, overrides, cfg in runs:
-        if not RunFolder(out / name).is_finished():
+        folder = RunFolder(out / name)
+        if not folder.is_finished():
             continue
-        rows = read_metrics(out / name / "metrics.jsonl")
+        rows = read_metrics(folder.metrics_path)
         label = ",".join(f"{k}={v}" for k, v in overrides.items()) or "base"
         groups.setdefault(label, []).append(rows)
         table.append({"run": name, **overrides, "seed": cfg.seed, **summarise(rows, solved_success)})

@@ -243,7 +243,6 @@ def train(
                     progress(step.row, cfg)
                 if not step.last and distributed.any_process(bool(stop)):
                     run.save_checkpoint(it, now)
-                    run.close()
                     _export(run, cfg, env, ars, now, finished=False)
                     raise TrainingInterrupted(it, stop[0] if stop else None)
     finally:
