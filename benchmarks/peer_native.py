@@ -143,8 +143,8 @@ def measure(directions: int, policy_file: str | None, reps: int) -> dict:
     mjx_s, peer_s, mjx_len, peer_len = [], [], [], []
     with rollout.Rollout(nthread=threads) as pool:
         for _ in range(reps + 1):
-            _, _, weights, rngs = draws(state)
-            first = starts(rngs, np.full(len(rngs), env.params.drop_height, np.float32), np.ones(len(rngs)))
+            _, _, weights, rngs, conditions = draws(state)
+            first = starts(rngs, conditions)
             qpos, qvel = (np.asarray(x, np.float64) for x in (first.data.qpos, first.data.qvel))
             t0 = time.perf_counter()
             new_state, metrics = ars.iteration(state)

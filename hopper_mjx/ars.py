@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from hopper_mjx.conditions import ConditionRanges, Conditions
 from hopper_mjx.config import ARSConfig
 from hopper_mjx.env import HopperEnv
 from hopper_mjx.policy import LinearPolicy
@@ -103,10 +104,12 @@ def ascent_direction(
 
 
 class ARS:
-    """Builds the jitted ARS iteration and evaluation for one environment, config and device mesh."""
+    """Builds the jitted ARS iteration and evaluation for one environment, config and device mesh;
+    each direction's pair of rollouts runs under conditions drawn from `ranges` (default: the task's)."""
 
-    def __init__(self, env: HopperEnv, cfg: ARSConfig, mesh: Mesh):
+    def __init__(self, env: HopperEnv, cfg: ARSConfig, mesh: Mesh, ranges: ConditionRanges | None = None):
         self.env, self.cfg, self.mesh = env, cfg, mesh
+        self.ranges = ConditionRanges() if ranges is None else ranges
         self.optimizer = make_optimizer(cfg)
         self.max_control_steps = control_steps(
             env.params.horizon_steps, env.action_repeat, cfg.chunk_control_steps
@@ -134,10 +137,10 @@ class ARS:
         )
         return self.replicate(state)
 
-    def perturbations(self, state: ARSState) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    def perturbations(self, state: ARSState) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, Conditions]:
         """The iteration's draws: (next RNG state, N directions, 2N perturbed weights: all + then all
-        -, 2N start keys: the + and - rollout of a direction share one). Public so that another engine
-        (benchmarks/peer_native.py) can run the very same episodes."""
+        -, 2N start keys and 2N conditions: the + and - rollout of a direction share both). Public so
+        that another engine (benchmarks/peer_native.py) can run the very same episodes."""
         cfg = self.cfg
         rng, k_dir, k_start = jax.random.split(state.rng, 3)
         n = cfg.num_directions
@@ -148,20 +151,25 @@ class ARS:
             [state.weights + cfg.noise_std * deltas, state.weights - cfg.noise_std * deltas]
         )
         starts = jax.random.split(k_start, n)
-        return rng, deltas, weights, jnp.concatenate([starts, starts])
+        # Drawn from a key folded off the starts' key, so that the task's own ranges leave every
+        # other draw as it was before conditions existed.
+        conditions = self.ranges.sample(
+            jax.random.fold_in(k_start, 1), n, self.env.params.drop_height, self.env.dt
+        )
+        both = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x]), conditions)
+        return rng, deltas, weights, jnp.concatenate([starts, starts]), both
 
     def _iteration(self, state: ARSState) -> tuple[ARSState, dict[str, jax.Array]]:
         cfg, env = self.cfg, self.env
         n = cfg.num_directions
-        rng, deltas, weights, rngs = self.perturbations(state)
-        heights = jnp.full((2 * n,), env.params.drop_height)
+        rng, deltas, weights, rngs, conditions = self.perturbations(state)
         out = simulate(
             self.mesh,
             env,
             self._policy(state.normalizer),
             weights,
             rngs,
-            heights,
+            conditions,
             state.normalizer.mean,
             self.max_control_steps,
             cfg.chunk_control_steps,

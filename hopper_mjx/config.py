@@ -1,7 +1,8 @@
 """Run configuration: frozen dataclasses, loaded from JSON and validated before anything is computed.
 
-A config file is a JSON object whose keys are the fields of `TrainConfig`; `env` and `ars` are nested
-objects with the fields of `EnvParams` and `ARSConfig`. Missing keys take the defaults below. An unknown
+A config file is a JSON object whose keys are the fields of `TrainConfig`; `env`, `ars` and
+`conditions` are nested objects with the fields of `EnvParams`, `ARSConfig` and `ConditionRanges`
+(ranges are [low, high] lists). Missing keys take the defaults below. An unknown
 key, a value of the wrong type, or a value out of range raises `ConfigError` naming the key's dotted path
 (a key that is empty or holds unprintable characters is named as a JSON string, e.g. `"a\\nb"`).
 
@@ -23,6 +24,7 @@ import typing
 from pathlib import Path
 from typing import Any
 
+from hopper_mjx.conditions import ConditionRanges
 from hopper_mjx.env import EnvParams
 from hopper_mjx.rollout import control_steps
 
@@ -126,6 +128,7 @@ class TrainConfig:
     distributed: bool = False
     env: EnvParams = dataclasses.field(default_factory=EnvParams)
     ars: ARSConfig = dataclasses.field(default_factory=ARSConfig)
+    conditions: ConditionRanges = dataclasses.field(default_factory=ConditionRanges)
 
     def validate(self) -> None:
         checks = {
@@ -221,6 +224,13 @@ def _check_type(path: str, value: Any, hint: Any) -> Any:
     for option in options:
         if option is type(None) and value is None:
             return None
+        if typing.get_origin(option) is tuple and isinstance(value, list):
+            items = typing.get_args(option)
+            if len(value) != len(items):
+                raise ConfigError(f"{path}: expected a list of {len(items)} numbers, got {show(value)}")
+            return tuple(
+                _check_type(f"{path}[{i}]", v, t) for i, (v, t) in enumerate(zip(value, items, strict=True))
+            )
         if option is bool and isinstance(value, bool):
             return value
         if option is int and isinstance(value, int) and not isinstance(value, bool):
@@ -231,7 +241,10 @@ def _check_type(path: str, value: Any, hint: Any) -> Any:
             return _as_float(path, value)
         if option is str and isinstance(value, str):
             return value
-    names = " or ".join("null" if o is type(None) else o.__name__ for o in options)
+    names = " or ".join(
+        "null" if o is type(None) else "a list" if typing.get_origin(o) is tuple else o.__name__
+        for o in options
+    )
     raise ConfigError(f"{path}: expected {names}, got {type(value).__name__} {show(value)}")
 
 

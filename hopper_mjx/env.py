@@ -44,6 +44,8 @@ import numpy as np
 with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
+from hopper_mjx.conditions import MAX_LATENCY_STEPS, Conditions, scaled_fields
+
 MODEL_PATH = Path(__file__).resolve().parent.parent / "assets" / "hopper.xml"
 OBSERVATION_FRAMES = ("heading", "world")
 ACTION_MEANINGS = ("target", "change")
@@ -149,7 +151,9 @@ def control_period_steps(control_frequency_hz: float, dt: float) -> int:
 class State:
     """One environment's state. `steps` counts 1 ms simulation steps since the drop; `done` is sticky;
     `diverged` marks an episode that ended on a numerical fault (non-finite or `max_speed`-exceeding
-    state, non-finite action) rather than by falling or at the horizon."""
+    state, non-finite action) rather than by falling or at the horizon. `obs` is what the policy reads:
+    the true observation of `latency_steps` control steps ago (`history`, newest first) plus the
+    episode's sensor noise, drawn from `rng`; both are zero under the nominal `conditions`."""
 
     data: mjx.Data
     obs: jax.Array
@@ -158,6 +162,9 @@ class State:
     target: jax.Array
     steps: jax.Array
     diverged: jax.Array
+    conditions: Conditions
+    history: jax.Array
+    rng: jax.Array
 
 
 def load_model(rest_length_max: float | None = None) -> mujoco.MjModel:
@@ -346,16 +353,26 @@ class HopperTask:
 
 
 class HopperEnv(HopperTask):
-    """Batchable hopper task on MJX. Construct once; `reset` and `step` are pure and jittable."""
+    """Batchable hopper task on MJX. Construct once; `reset` and `step` are pure and jittable.
 
-    def __init__(self, params: EnvParams = EnvParams()):
+    Each state carries its episode's `Conditions` (`hopper_mjx.conditions`), which `step` applies:
+    the control hold, the push, the parameter scales, the sensor noise and latency. `vary_masses`
+    False compiles the masses in as constants (faster, `conditions.MASS_FIELDS`) and ignores the
+    mass scales; every other condition is always read per row."""
+
+    def __init__(self, params: EnvParams = EnvParams(), vary_masses: bool = False):
         super().__init__(params)
+        self.vary_masses = vary_masses
         # On this process's own device: in a multi-process run jax.devices()[0] may belong to another.
         device = jax.local_devices()[0]
         self.model = mjx.put_model(self.mj_model, device=device)
         self._qpos0 = jnp.asarray(self.qpos0, dtype=jnp.float32)
         self._act0 = jnp.asarray(self.act0, dtype=jnp.float32)
         self._data0 = mjx.make_data(self.model, device=device)
+
+    def nominal(self) -> Conditions:
+        """One episode's conditions as the task is written."""
+        return Conditions.nominal(self.params.drop_height)
 
     def observe(self, data: mjx.Data) -> jax.Array:
         return self.observation(data.qpos, data.qvel, data.act)
@@ -365,58 +382,79 @@ class HopperEnv(HopperTask):
         leg, frame, _ = self.angles(data.qpos)
         return leg, frame
 
-    def reset(
-        self,
-        rng: jax.Array,
-        drop_height: jax.Array | float | None = None,
-        perturbation_scale: jax.Array | float = 1.0,
-    ) -> State:
-        """A drop from `drop_height` (default: the params') with a seeded tilt and rotation rate.
+    def model_for(self, conditions: Conditions) -> mjx.Model:
+        """The MJX model under one episode's parameter scales (under `vmap`, one per row)."""
+        return self.model.replace(**scaled_fields(self.mj_model, conditions, jnp, self.vary_masses))
 
-        `perturbation_scale` multiplies both the drawn tilt and rate (so their bounds), for measuring how
-        large a start a controller recovers from; 1 is the task's start, bit for bit.
+    def reset(self, rng: jax.Array, conditions: Conditions | None = None) -> State:
+        """A drop under `conditions` (default: the task's own) with a seeded tilt and rotation rate.
+
+        `conditions.perturbation_scale` multiplies both the drawn tilt and rate (so their bounds), for
+        measuring how large a start a controller recovers from; 1 is the task's start, bit for bit.
+        The noise stream is drawn from `rng` folded, so the start itself does not depend on it.
         """
         p = self.params
-        height = p.drop_height if drop_height is None else drop_height
+        c = self.nominal() if conditions is None else conditions
         k_axis, k_tilt, k_rate_axis, k_rate = jax.random.split(rng, 4)
         phi = jax.random.uniform(k_axis, (), minval=0.0, maxval=2 * jnp.pi)
-        tilt = perturbation_scale * jax.random.uniform(k_tilt, (), maxval=math.radians(p.start_tilt_deg))
+        tilt = c.perturbation_scale * jax.random.uniform(k_tilt, (), maxval=math.radians(p.start_tilt_deg))
         quat = jnp.array(
             [jnp.cos(tilt / 2), jnp.sin(tilt / 2) * jnp.cos(phi), jnp.sin(tilt / 2) * jnp.sin(phi), 0.0]
         )
         psi = jax.random.uniform(k_rate_axis, (), minval=0.0, maxval=2 * jnp.pi)
-        rate = perturbation_scale * jax.random.uniform(k_rate, (), maxval=p.start_ang_vel)
+        rate = c.perturbation_scale * jax.random.uniform(k_rate, (), maxval=p.start_ang_vel)
         omega_world = rate * jnp.array([jnp.cos(psi), jnp.sin(psi), 0.0])
         omega_local = quat_to_mat(quat).T @ omega_world
         qpos, qvel = self._qpos0, jnp.zeros(self.model.nv, dtype=jnp.float32)
         for qadr, vadr in ((self.frame_qadr, self._frame_vadr), (self.leg_qadr, self._leg_vadr)):
-            qpos = qpos.at[qadr + 2].set(jnp.asarray(height, jnp.float32) + self._centre_offset)
+            qpos = qpos.at[qadr + 2].set(jnp.asarray(c.drop_height, jnp.float32) + self._centre_offset)
             qpos = qpos.at[qadr + 3 : qadr + 7].set(quat)
             qvel = qvel.at[vadr + 3 : vadr + 6].set(omega_local)
         data = self._data0.replace(qpos=qpos, qvel=qvel, act=self._act0, ctrl=jnp.zeros_like(self._act0))
+        history = jnp.broadcast_to(self.observe(data), (MAX_LATENCY_STEPS + 1, OBS_SIZE))
+        noise_rng, k_noise = jax.random.split(jax.random.fold_in(rng, 1))
         zero = jnp.zeros((), jnp.float32)
         return State(
             data=data,
-            obs=self.observe(data),
+            obs=self._sensed(history, c, k_noise),
             reward=zero,
             done=jnp.zeros((), bool),
             target=self._act0,
             steps=jnp.zeros((), jnp.int32),
             diverged=jnp.zeros((), bool),
+            conditions=c,
+            history=history,
+            rng=noise_rng,
         )
 
+    def _sensed(self, history: jax.Array, c: Conditions, key: jax.Array) -> jax.Array:
+        """What the policy reads: the observation of `latency_steps` control steps ago, plus noise."""
+        noise = c.noise_scale() * jax.random.normal(key, (OBS_SIZE,))
+        return history[c.latency_steps] + noise
+
     def step(self, state: State, action: jax.Array) -> State:
-        """Advance one control step (`action_repeat` simulation steps). A done state stays as it is."""
+        """Advance one control step (`action_repeat` simulation steps). A done state stays as it is.
+
+        The action sets a new target only on every `hold`-th control step of the episode (a decision);
+        between decisions the target is held, as an environment at 1 / hold of the rate would hold it,
+        and the action is not read."""
         action = jnp.asarray(action)
         if action.shape != (ACTION_SIZE,):
             raise ValueError(f"action must have shape ({ACTION_SIZE},), got {action.shape}")
-        action_ok = jnp.all(jnp.isfinite(action))
+        c = state.conditions
+        model = self.model_for(c)
+        decide = state.steps % (c.hold * self.action_repeat) == 0
+        action_ok = jnp.all(jnp.isfinite(action)) | ~decide
         act = state.data.act
-        target = self.target(act, jnp.where(action_ok, action, self.action_for_target(act, act)))
+        target = jnp.where(
+            decide & action_ok, self.target(act, jnp.where(action_ok, action, 0.0)), state.target
+        )
 
         def sim_step(carry, _):
             data, alive, diverged, steps = carry
-            data = mjx.step(self.model, data.replace(ctrl=(target - data.act) / self.dt))
+            pushing = (steps >= c.push_start_step) & (steps < c.push_end_step)
+            force = data.xfrc_applied.at[self._frame, :3].set(jnp.where(pushing, c.push_force, 0.0))
+            data = mjx.step(model, data.replace(ctrl=(target - data.act) / self.dt, xfrc_applied=force))
             sane = self.sane(data.qpos, data.qvel)
             diverged = diverged | (alive & ~sane)
             alive = alive & sane & self.upright(data.qpos)
@@ -429,15 +467,22 @@ class HopperEnv(HopperTask):
         (data, alive, diverged, steps), _ = jax.lax.scan(
             sim_step, (state.data, alive0, diverged0, state.steps), None, length=self.action_repeat
         )
-        obs = self.observe(data)
+        true_obs = self.observe(data)
+        history = jnp.concatenate(
+            [jnp.where(jnp.isfinite(true_obs), true_obs, 0.0)[None], state.history[:-1]]
+        )
+        rng, key = jax.random.split(state.rng)
         new = State(
             data=data,
-            obs=jnp.where(jnp.isfinite(obs), obs, 0.0),
+            obs=self._sensed(history, c, key),
             reward=(steps - state.steps).astype(jnp.float32),
             done=~alive,
             target=target,
             steps=steps,
             diverged=diverged,
+            conditions=c,
+            history=history,
+            rng=rng,
         )
         kept = jax.tree_util.tree_map(lambda old, nxt: jnp.where(state.done, old, nxt), state, new)
         return dataclasses.replace(kept, reward=jnp.where(state.done, 0.0, new.reward))

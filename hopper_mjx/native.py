@@ -14,6 +14,7 @@ observation), measured here with other jobs on the cores.
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import dataclasses
 import functools
@@ -26,6 +27,7 @@ import jax
 import mujoco
 import numpy as np
 
+from hopper_mjx.conditions import MAX_LATENCY_STEPS, SCALE_FIELDS, Conditions, native_model
 from hopper_mjx.distributed import available_cores
 from hopper_mjx.env import NODE_SITES, EnvParams, HopperEnv, HopperTask
 from hopper_mjx.lqr import LQRController, design_lqr
@@ -52,14 +54,15 @@ class NativePolicy:
 
 @dataclasses.dataclass(frozen=True)
 class EpisodeSpec:
-    """One native episode: its start, its controller ("policy", "lqr" or "zero"), control steps per
-    decision, and, if `every` > 0, a trace of `count` + 1 records
-    taken every `every` control steps."""
+    """One native episode: its start, its controller ("policy", "lqr" or "zero"), its conditions (one
+    row of numpy scalars: `Conditions.row`), the seed of its sensor noise, and, if `every` > 0, a
+    trace of `count` + 1 records taken every `every` control steps."""
 
     qpos: np.ndarray
     qvel: np.ndarray
     controller: str
-    hold: int
+    conditions: Conditions
+    noise_seed: int = 0
     every: int = 0
     count: int = 0
 
@@ -117,7 +120,7 @@ def _lqr(task: HopperTask) -> LQRController:
 
 def _decide(task: HopperTask, policy: NativePolicy, spec: EpisodeSpec, d: mujoco.MjData, obs: np.ndarray):
     if spec.controller == "lqr":
-        period_s = spec.hold * task.action_repeat * task.dt
+        period_s = int(spec.conditions.hold) * task.action_repeat * task.dt
         velocity = _lqr(task).native_velocity(d.qpos, d.qvel, d.act)
         return task.action_for_target(d.act, d.act + velocity * period_s)
     if spec.controller == "policy":
@@ -126,17 +129,30 @@ def _decide(task: HopperTask, policy: NativePolicy, spec: EpisodeSpec, d: mujoco
 
 
 def control_step(
-    task: HopperTask, d: mujoco.MjData, target: np.ndarray, steps: int, horizon_steps: int
+    task: HopperTask,
+    d: mujoco.MjData,
+    target: np.ndarray,
+    steps: int,
+    horizon_steps: int,
+    conditions: Conditions | None = None,
+    model: mujoco.MjModel | None = None,
 ) -> tuple[int, bool]:
     """`HopperEnv.step`'s simulation steps toward `target`, natively: (steps upright so far, alive).
 
     The motor command each simulation step is (target - rest length) / dt, clamped by the model's
-    ctrlrange. A step that leaves the hopper tilted past a limit or diverged (non-finite or too fast a
-    state, or MuJoCo's own reset after a bad acceleration) ends the episode, as does the horizon.
+    ctrlrange; the episode's push (`conditions`) acts on the frame while it lasts; `model` is the
+    episode's (its parameter scales applied), the task's by default. A step that leaves the hopper
+    tilted past a limit or diverged (non-finite or too fast a state, or MuJoCo's own reset after a bad
+    acceleration) ends the episode, as does the horizon.
     """
+    model = task.mj_model if model is None else model
+    frame = task.mj_model.body("frame").id
     for _ in range(task.action_repeat):
         d.ctrl[:] = (target - d.act) / task.dt
-        mujoco.mj_step(task.mj_model, d)
+        if conditions is not None:
+            pushing = int(conditions.push_start_step) <= steps < int(conditions.push_end_step)
+            d.xfrc_applied[frame, :3] = conditions.push_force if pushing else 0.0
+        mujoco.mj_step(model, d)
         bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
         if bad or not (task.sane(d.qpos, d.qvel, np) and task.upright(d.qpos, np)):
             return steps, False
@@ -157,27 +173,40 @@ def run_episode(
     """(simulation steps upright, trace or None) of one episode. Every `hold` control steps the
     controller decides a target, held until the next decision; a non-finite action ends the episode,
     as does, when traced, its last record. `on_step(data)` (a viewer, a recorder) sees the state after
-    every control step, the start included; returning False ends the episode there."""
+    every control step, the start included; returning False ends the episode there.
+
+    The episode's conditions apply as in `HopperEnv.step`: the parameter scales (`native_model`), the
+    push, the hold, and the policy reading the observation `latency_steps` control steps old plus
+    noise (numpy's, seeded by `spec.noise_seed`: the same distribution as MJX's, not the same draws).
+    """
+    c = spec.conditions
+    scaled = any(float(getattr(c, name)) != 1.0 for name in SCALE_FIELDS)
+    model = native_model(task.mj_model, c) if scaled else task.mj_model
     observe = observe or NativeObserver(task)
-    d = mujoco.MjData(task.mj_model)
+    noise = np.random.default_rng(spec.noise_seed)
+    noise_scale = c.noise_scale(np)
+    d = mujoco.MjData(model)
     d.qpos[:], d.qvel[:], d.act[:] = spec.qpos, spec.qvel, task.act0
     target = task.act0.copy()
     obs = observe(d)
+    history = collections.deque([obs] * (MAX_LATENCY_STEPS + 1), maxlen=MAX_LATENCY_STEPS + 1)
     records = [probe(task, d.qpos, d.act, obs)] if spec.every else []
-    steps, control, alive = 0, 0, True
+    steps, control, alive, hold = 0, 0, True, int(c.hold)
     if on_step is not None:
         alive = on_step(d)
     while alive and not (spec.every and len(records) > spec.count):
-        if control % spec.hold == 0:
-            action = _decide(task, policy, spec, d, obs)
+        if control % hold == 0:
+            sensed = history[int(c.latency_steps)] + noise_scale * noise.standard_normal(len(obs))
+            action = _decide(task, policy, spec, d, sensed)
             if not np.all(np.isfinite(action)):
                 break
             target = task.target(d.act, action, np)
-        steps, alive = control_step(task, d, target, steps, horizon_steps)
+        steps, alive = control_step(task, d, target, steps, horizon_steps, c, model)
         control += 1
         if on_step is not None and not on_step(d):
             break
         obs = observe(d)
+        history.appendleft(obs)
         if spec.every and control % spec.every == 0:
             records.append(probe(task, d.qpos, d.act, obs))
     if not spec.every:
@@ -212,11 +241,9 @@ class NativeEvaluator:
     def horizon_s(self) -> float:
         return self.env.params.horizon_steps * self.env.dt
 
-    def starts(
-        self, rngs: jax.Array, heights: np.ndarray, scales: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(qpos, qvel) in float64 of the MJX environment's seeded starts."""
-        state = self._starts(rngs, np.asarray(heights, np.float32), np.asarray(scales, np.float32))
+    def starts(self, rngs: jax.Array, conditions: Conditions) -> tuple[np.ndarray, np.ndarray]:
+        """(qpos, qvel) in float64 of the MJX environment's seeded starts under `conditions` (rows)."""
+        state = self._starts(rngs, conditions)
         return np.asarray(state.data.qpos, np.float64), np.asarray(state.data.qvel, np.float64)
 
     def _map(self, policy: LinearPolicy, specs: list[EpisodeSpec]) -> list[tuple[int, Any]]:
@@ -235,13 +262,14 @@ class NativeEvaluator:
         self, policy: LinearPolicy, controller: str, conditions, episodes: int, seed: int
     ) -> np.ndarray:
         """Episode lengths (s), shape (conditions, episodes), from the seeds the MJX evaluator uses."""
-        c = len(conditions.heights)
+        c = len(conditions.hold)
         rngs = np.tile(np.asarray(jax.random.split(jax.random.PRNGKey(seed), episodes)), (c, 1))
-        qpos, qvel = self.starts(
-            rngs, np.repeat(conditions.heights, episodes), np.repeat(conditions.scales, episodes)
-        )
-        holds = np.repeat(conditions.holds, episodes)
-        specs = [EpisodeSpec(qpos[i], qvel[i], controller, int(holds[i])) for i in range(len(holds))]
+        rows = conditions.per_episode(episodes)
+        qpos, qvel = self.starts(rngs, rows)
+        specs = [
+            EpisodeSpec(qpos[i], qvel[i], controller, rows.row(i), noise_seed=seed * 1_000_003 + i)
+            for i in range(c * episodes)
+        ]
         steps = np.array([s for s, _ in self._map(policy, specs)])
         return steps.reshape(c, episodes) * self.env.dt
 
@@ -250,9 +278,12 @@ class NativeEvaluator:
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """As `Evaluator.trace`: episodes from the task's drop height, recorded every `every` steps."""
         rngs = jax.random.split(jax.random.PRNGKey(seed), episodes)
-        heights = np.full(episodes, self.env.params.drop_height)
-        qpos, qvel = self.starts(rngs, heights, np.ones(episodes))
-        specs = [EpisodeSpec(qpos[i], qvel[i], "policy", 1, every, count) for i in range(episodes)]
+        nominal = Conditions.nominal(self.env.params.drop_height, episodes, np)
+        qpos, qvel = self.starts(rngs, nominal)
+        specs = [
+            EpisodeSpec(qpos[i], qvel[i], "policy", nominal.row(i), every=every, count=count)
+            for i in range(episodes)
+        ]
         results = self._map(policy, specs)
         records = {k: np.stack([r[k] for _, r in results]) for k in results[0][1]}
         return np.array([s for s, _ in results]) * self.env.dt, records

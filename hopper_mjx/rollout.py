@@ -1,7 +1,9 @@
 """Batched episodes that stop when every episode has ended, split over JAX devices.
 
 Shared by ARS training (2N perturbed policies per iteration) and evaluation (one policy, many seeded
-starts): both are "a batch of (policy parameters, start seed, drop height) rows, simulated together".
+starts): both are "a batch of (policy parameters, start seed, conditions) rows, simulated together",
+the conditions (`hopper_mjx.conditions`) being each episode's drop height, hold, push, parameter
+scales, sensor noise and latency.
 `record` runs the same batches while keeping a reduced-rate trace of each episode.
 """
 
@@ -16,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from hopper_mjx.conditions import Conditions
 from hopper_mjx.env import HopperEnv, State
 from hopper_mjx.policy import LinearPolicy
 
@@ -145,21 +148,19 @@ def rollout(
     policy: Policy,
     params,
     rngs: jax.Array,
-    heights: jax.Array,
+    conditions: Conditions,
     valid: jax.Array,
     stats_centre: jax.Array,
     max_control_steps: int,
     chunk: int,
-    perturbation_scales: jax.Array | None = None,
 ) -> RolloutStats:
-    """Simulate a batch of episodes (one per row of `params`/`rngs`/`heights`) until all have ended,
-    `chunk` control steps per pass of `_run`'s loop, so a batch whose episodes all fall at 0.5 s costs
-    0.5 s of simulation. Rows with `valid` False (padding) start as done: they cost nothing and add no
-    statistics. Observation sums are taken around `stats_centre` (the current running mean) to keep
-    float32 sums of squares accurate. `perturbation_scales` (one per row, None: all 1) scale each
-    row's start perturbation (`env.reset`).
+    """Simulate a batch of episodes (one per row of `params`/`rngs`/`conditions`) until all have
+    ended, `chunk` control steps per pass of `_run`'s loop, so a batch whose episodes all fall at 0.5 s
+    costs 0.5 s of simulation. Rows with `valid` False (padding) start as done: they cost nothing and
+    add no statistics. Observation sums are taken around `stats_centre` (the current running mean) to
+    keep float32 sums of squares accurate.
     """
-    state0 = _start(env, rngs, heights, valid, perturbation_scales)
+    state0 = _start(env, rngs, conditions, valid)
     loops = max_control_steps // chunk
     state, (count, total, total_sq), computed, _ = _run(
         env, policy, params, state0, stats_centre, chunk, loops
@@ -174,12 +175,9 @@ def rollout(
     )
 
 
-def _start(
-    env: HopperEnv, rngs: jax.Array, heights: jax.Array, valid: jax.Array, scales: jax.Array | None
-) -> State:
+def _start(env: HopperEnv, rngs: jax.Array, conditions: Conditions, valid: jax.Array) -> State:
     """The batch's start states; rows with `valid` False start as done."""
-    scales = jnp.ones_like(heights) if scales is None else scales
-    state0 = jax.vmap(env.reset)(rngs, heights, scales)
+    state0 = jax.vmap(env.reset)(rngs, conditions)
     return dataclasses.replace(state0, done=~valid)
 
 
@@ -217,11 +215,10 @@ def simulate(
     policy: Policy,
     params,
     rngs: jax.Array,
-    heights: jax.Array,
+    conditions: Conditions,
     stats_centre: jax.Array,
     max_control_steps: int,
     chunk: int,
-    perturbation_scales: jax.Array | None = None,
 ) -> RolloutStats:
     """`rollout` with the batch padded to a multiple of the device count and split over the mesh.
 
@@ -232,21 +229,20 @@ def simulate(
     """
     n = rngs.shape[0]
     padded = pad_to(n, mesh.devices.size)
-    scales = jnp.ones_like(heights) if perturbation_scales is None else perturbation_scales
 
-    def local(p, r, h, sc, v, centre):
-        return rollout(env, policy, p, r, h, v, centre, max_control_steps, chunk, sc)
+    def local(p, r, c, v, centre):
+        return rollout(env, policy, p, r, c, v, centre, max_control_steps, chunk)
 
     batch, replicated = PartitionSpec(mesh.axis_names[0]), PartitionSpec()
     sharded = jax.shard_map(
         local,
         mesh=mesh,
-        in_specs=(batch, batch, batch, batch, batch, replicated),
+        in_specs=(batch, batch, batch, batch, replicated),
         out_specs=batch,
         check_vma=False,  # MJX internals build scan carries that vma typing cannot follow
     )
     valid = jnp.arange(padded) < n
-    out = sharded(*_pad_rows((params, rngs, heights, scales), padded), valid, stats_centre)
+    out = sharded(*_pad_rows((params, rngs, conditions), padded), valid, stats_centre)
     gathered = jax.lax.with_sharding_constraint(
         (out.obs_count[:n], out.obs_sum[:n], out.obs_sumsq[:n]), NamedSharding(mesh, replicated)
     )
@@ -267,7 +263,7 @@ def record(
     policy: Policy,
     params,
     rngs: jax.Array,
-    heights: jax.Array,
+    conditions: Conditions,
     probe: Callable[[State], Any],
     every: int,
     count: int,
@@ -282,8 +278,8 @@ def record(
     n = rngs.shape[0]
     padded = pad_to(n, mesh.devices.size)
 
-    def local(p, r, h, v):
-        state0 = _start(env, r, h, v, None)
+    def local(p, r, c, v):
+        state0 = _start(env, r, c, v)
         zero = jnp.zeros(env.observation_size)
         state, _, _, records = _run(env, policy, p, state0, zero, every, count, probe)
         return state.steps, records
@@ -292,35 +288,36 @@ def record(
     sharded = jax.shard_map(
         local, mesh=mesh, in_specs=(batch,) * 4, out_specs=(batch, batch), check_vma=False
     )
-    lengths, records = sharded(*_pad_rows((params, rngs, heights), padded), jnp.arange(padded) < n)
+    lengths, records = sharded(*_pad_rows((params, rngs, conditions), padded), jnp.arange(padded) < n)
     return lengths[:n], jax.tree_util.tree_map(lambda x: x[:n], records)
 
 
 def make_row_evaluator(
     env: HopperEnv, mesh: Mesh, policy: Policy, chunk: int = 100
 ) -> Callable[..., jax.Array]:
-    """A jitted `(params, rngs, heights, perturbation_scales) -> episode lengths in simulation steps`:
-    one episode per row, acting with `policy(row's params, state)`, so rows may differ in anything the
-    policy reads from its parameters (weights, controller, control rate)."""
+    """A jitted `(params, rngs, conditions) -> episode lengths in simulation steps`: one episode per
+    row, acting with `policy(row's params, state)`, so rows may differ in anything the policy reads
+    from its parameters (weights, controller) and in their conditions."""
     max_steps = control_steps(env.params.horizon_steps, env.action_repeat, chunk)
 
-    def evaluate(params, rngs: jax.Array, heights: jax.Array, scales: jax.Array) -> jax.Array:
+    def evaluate(params, rngs: jax.Array, conditions: Conditions) -> jax.Array:
         zero = jnp.zeros(env.observation_size)
-        return simulate(mesh, env, policy, params, rngs, heights, zero, max_steps, chunk, scales).length_steps
+        return simulate(mesh, env, policy, params, rngs, conditions, zero, max_steps, chunk).length_steps
 
     # Replicated result: every process of a multi-process run can read all episodes' lengths.
     return jax.jit(evaluate, out_shardings=NamedSharding(mesh, PartitionSpec()))
 
 
 def make_evaluator(env: HopperEnv, mesh: Mesh, chunk: int = 100) -> Callable[..., jax.Array]:
-    """A jitted `(policy, rng, heights) -> episode lengths in simulation steps` for one LinearPolicy:
-    one episode per entry of `heights`, each from its own seeded start drawn from `rng`."""
+    """A jitted `(policy, rng, conditions) -> episode lengths in simulation steps` for one
+    LinearPolicy: one episode per row of `conditions`, each from its own seeded start drawn from
+    `rng`."""
     evaluate_rows = make_row_evaluator(env, mesh, lambda p, s: p(s.obs), chunk)
 
-    def evaluate(policy: LinearPolicy, rng: jax.Array, heights: jax.Array) -> jax.Array:
-        m = heights.shape[0]
+    def evaluate(policy: LinearPolicy, rng: jax.Array, conditions: Conditions) -> jax.Array:
+        m = conditions.hold.shape[0]
         rows = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (m, *x.shape)), policy)
-        return evaluate_rows(rows, jax.random.split(rng, m), heights, jnp.ones_like(heights))
+        return evaluate_rows(rows, jax.random.split(rng, m), conditions)
 
     return jax.jit(evaluate, out_shardings=NamedSharding(mesh, PartitionSpec()))
 

@@ -36,6 +36,7 @@ import numpy as np
 from hopper_mjx import config as config_lib
 from hopper_mjx import distributed
 from hopper_mjx.ars import ARS, ARSState
+from hopper_mjx.conditions import ConditionRanges
 from hopper_mjx.config import ARSConfig, TrainConfig
 from hopper_mjx.env import EnvParams, HopperEnv
 from hopper_mjx.policy import LinearPolicy
@@ -83,16 +84,16 @@ def build(cfg: TrainConfig) -> tuple[HopperEnv, ARS, Callable[..., jax.Array]]:
     """Environment, ARS and evaluator for a config, built once per process: runs that differ only in
     seed or bookkeeping (a resume, a sweep's seeds, tests) then share the compiled iteration instead of
     paying XLA's compile time again."""
-    return _build(cfg.env, cfg.ars, cfg.num_devices)
+    return _build(cfg.env, cfg.ars, cfg.conditions, cfg.num_devices)
 
 
 @functools.cache
 def _build(
-    env_params: EnvParams, ars_cfg: ARSConfig, num_devices: int | str
+    env_params: EnvParams, ars_cfg: ARSConfig, ranges: ConditionRanges, num_devices: int | str
 ) -> tuple[HopperEnv, ARS, Callable[..., jax.Array]]:
-    env = HopperEnv(env_params)
+    env = HopperEnv(env_params, vary_masses=ranges.varies_masses)
     mesh = device_mesh(None if num_devices == "all" else int(num_devices))
-    ars = ARS(env, ars_cfg, mesh)
+    ars = ARS(env, ars_cfg, mesh, ranges)
     return env, ars, make_evaluator(env, mesh, ars_cfg.chunk_control_steps)
 
 
@@ -142,9 +143,12 @@ def iterate(
     solved_evals: int = 0,
 ) -> Iterator[Step]:
     """The ARS iterations from `train_state` to the end of the run, one Step each; touches no file.
-    `solved_evals` continues a count of consecutive solved evaluations (a resumed run's)."""
-    eval_heights = jnp.full((cfg.eval_episodes,), cfg.env.drop_height)
+    `solved_evals` continues a count of consecutive solved evaluations (a resumed run's). Each
+    evaluation draws its episodes' conditions from the config's ranges, as training does."""
     eval_key = jax.random.PRNGKey(cfg.seed + 1)
+    draw_conditions = jax.jit(
+        lambda key: cfg.conditions.sample(key, cfg.eval_episodes, cfg.env.drop_height, env.dt)
+    )
     first = int(train_state.state.iteration)
     if 0 < cfg.stop_when_solved <= solved_evals:  # a resumed run that had already stopped
         return
@@ -168,7 +172,9 @@ def iterate(
         last, new_best = it + 1 == cfg.iterations, False
         if (it + 1) % cfg.eval_every == 0 or last:
             policy = ars.policy(state)
-            lengths = np.asarray(evaluate(policy, jax.random.fold_in(eval_key, it + 1), eval_heights))
+            key = jax.random.fold_in(eval_key, it + 1)
+            conditions = jax.device_get(draw_conditions(jax.random.fold_in(key, 1)))
+            lengths = np.asarray(evaluate(policy, key, conditions))
             row["eval_mean_s"] = float(lengths.mean() * env.dt)
             row["eval_success"] = float((lengths >= cfg.env.horizon_steps).mean())
             if row["eval_mean_s"] > float(train_state.best_score):

@@ -20,6 +20,7 @@ import jax
 import mujoco
 import numpy as np
 
+from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import from_dict
 from hopper_mjx.env import HopperEnv
 from hopper_mjx.native import EpisodeSpec, NativeEvaluator, NativePolicy, run_episode
@@ -87,8 +88,9 @@ def watch(
     if seconds is not None:
         params = dataclasses.replace(params, horizon_steps=max(1, round(seconds / env.dt)))
     rngs = jax.random.split(jax.random.PRNGKey(seed), 1)
-    qpos, qvel = NativeEvaluator(env, workers=1).starts(rngs, np.array([params.drop_height]), np.ones(1))
-    spec = EpisodeSpec(qpos[0], qvel[0], "policy", hold)
+    conditions = Conditions.grid(params.drop_height, 1, hold=[hold])
+    qpos, qvel = NativeEvaluator(env, workers=1).starts(rngs, conditions)
+    spec = EpisodeSpec(qpos[0], qvel[0], "policy", conditions.row(0))
     control_s = env.action_repeat * env.dt
     if record is not None:
         recorder = Recorder(max(1, round(1.0 / (fps * control_s))))

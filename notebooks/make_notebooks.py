@@ -107,6 +107,7 @@ import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
 
+from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import load
 from hopper_mjx.policy import LinearPolicy, load_policy
 from hopper_mjx.render import render_frames
@@ -132,10 +133,10 @@ plt.ylabel("mean episode length (s)")
         """\
 policy, config = load_policy(run / "policy_final.npz")
 env, _, evaluate = build(cfg)
-heights = jnp.full((EVAL_EPISODES,), cfg.env.drop_height)
+conditions = Conditions.nominal(cfg.env.drop_height, EVAL_EPISODES, np)
 key = jax.random.PRNGKey(7)
-learned = np.asarray(evaluate(policy, key, heights)) * env.dt
-zero = np.asarray(evaluate(LinearPolicy.zero(), key, heights)) * env.dt
+learned = np.asarray(evaluate(policy, key, conditions)) * env.dt
+zero = np.asarray(evaluate(LinearPolicy.zero(), key, conditions)) * env.dt
 print(f"learned: {learned.mean():.2f} s mean, zero policy: {zero.mean():.2f} s mean")
 """,
     ),

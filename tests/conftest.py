@@ -34,6 +34,7 @@ import pytest
 # Two CPU devices, as the CLI sets up on this 2-core machine, so the sharded rollout path is tested.
 jax.config.update("jax_num_cpu_devices", 2)
 
+from hopper_mjx.conditions import Conditions  # noqa: E402
 from hopper_mjx.config import ARSConfig, TrainConfig  # noqa: E402
 from hopper_mjx.env import ACTION_SIZE, EnvParams, HopperEnv, State  # noqa: E402
 from hopper_mjx.train import MACHINE_KEYS, train  # noqa: E402
@@ -148,8 +149,9 @@ def env() -> HopperEnv:
 
 @pytest.fixture(scope="session")
 def reset_batch(env: HopperEnv) -> Callable[[jax.Array, jax.Array], State]:
-    """jit(vmap(env.reset)); call it with BATCH rngs and BATCH drop heights only."""
-    return jax.jit(jax.vmap(env.reset))
+    """jit(vmap(env.reset)) from drop heights under otherwise nominal conditions; call it with BATCH rngs
+    and BATCH drop heights only."""
+    return jax.jit(jax.vmap(lambda rng, height: env.reset(rng, Conditions.nominal(height))))
 
 
 @pytest.fixture(scope="session")

@@ -21,6 +21,7 @@ from conftest import tilts_deg
 
 from hopper_mjx import cli
 from hopper_mjx import evaluate as ev
+from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import TrainConfig, to_dict
 from hopper_mjx.env import EnvParams, HopperEnv
 from hopper_mjx.policy import LinearPolicy, save_policy
@@ -110,7 +111,9 @@ def test_hold_one_equals_plain_evaluation(evaluator: ev.Evaluator, outputs) -> N
     """Deciding every step is the environment's own rate: the same lengths as the training evaluator's."""
     raw = json.loads((outputs[0] / "frequency.json").read_text())
     plain = make_evaluator(evaluator.env, evaluator.mesh)(
-        _policy(), jax.random.PRNGKey(SEED), jnp.full(EPISODES, evaluator.env.params.drop_height)
+        _policy(),
+        jax.random.PRNGKey(SEED),
+        Conditions.nominal(evaluator.env.params.drop_height, EPISODES, np),
     )
     np.testing.assert_array_equal(raw["lengths_s"]["policy"][0], np.asarray(plain) * evaluator.env.dt)
 
@@ -122,7 +125,7 @@ def test_hold_equals_an_environment_at_the_lower_rate(evaluator: ev.Evaluator, o
     assert raw["holds"] == list(HOLDS)
     slow = HopperEnv(dataclasses.replace(PARAMS, control_frequency_hz=500.0))
     lengths = make_evaluator(slow, evaluator.mesh)(
-        _policy(), jax.random.PRNGKey(SEED), jnp.full(EPISODES, slow.params.drop_height)
+        _policy(), jax.random.PRNGKey(SEED), Conditions.nominal(slow.params.drop_height, EPISODES, np)
     )
     held = raw["lengths_s"]["policy"][HOLDS.index(2)]
     np.testing.assert_allclose(held, np.asarray(lengths) * slow.dt, atol=1e-12)
@@ -132,8 +135,8 @@ def test_hold_equals_an_environment_at_the_lower_rate(evaluator: ev.Evaluator, o
 def test_perturbation_scale_scales_the_seeded_start(evaluator: ev.Evaluator) -> None:
     """Scale 1 is the task's start bit for bit, 0 the exact symmetric drop, 4 four times the tilt and rate."""
     env, rng = evaluator.env, jax.random.PRNGKey(3)
-    default = jax.jit(lambda r: env.reset(r, 1.0))(rng)
-    scaled = jax.jit(lambda r, s: env.reset(r, 1.0, s))
+    default = jax.jit(lambda r: env.reset(r))(rng)
+    scaled = jax.jit(lambda r, s: env.reset(r, Conditions.nominal(1.0).replace(perturbation_scale=s)))
     one, zero, four = (scaled(rng, jnp.float32(s)) for s in (1.0, 0.0, 4.0))
     np.testing.assert_array_equal(one.data.qpos, default.data.qpos)
     np.testing.assert_array_equal(one.data.qvel, default.data.qvel)

@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from hopper_mjx.conditions import Conditions
 from hopper_mjx.env import HopperEnv, load_model
 from hopper_mjx.lqr import LQRController, design_lqr, free_joints, rollout_native, standing_equilibrium
 
@@ -102,7 +103,7 @@ def test_jitted_target_matches_native(
     qpos = _tilted(model, qpos, np.array([4e-4, -3e-4, 0.5]))  # the 0.5 rad about z tests the heading
     act = model.key("drop").act + np.linspace(-2e-4, 2e-4, model.na)
 
-    state = env.reset(jax.random.PRNGKey(0), 0.0)
+    state = env.reset(jax.random.PRNGKey(0), Conditions.nominal(0.0))
     f32 = [jnp.asarray(v, jnp.float32) for v in (qpos, qvel, act)]
     state = dataclasses.replace(state, data=state.data.replace(qpos=f32[0], qvel=f32[1], act=f32[2]))
     got = np.asarray(jax.jit(controller.target, static_argnums=1)(state, period)) - np.asarray(f32[2])

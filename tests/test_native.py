@@ -56,7 +56,7 @@ def test_native_and_mjx_evaluators_give_the_same_episodes() -> None:
     some seeds, falls from others), each at two control rates: the same lengths to within a step."""
     params = EnvParams(horizon_steps=1500)
     mjx_ev, native_ev = ev.build_evaluator(params, "mjx"), ev.build_evaluator(params, "native")
-    conditions = ev.Conditions.grid(2, params.drop_height, holds=[1, 2])
+    conditions = ev.Conditions.grid(params.drop_height, 2, hold=[1, 2])
     policy = LinearPolicy.zero()
     for controller in ("zero", "lqr"):
         a = mjx_ev.lengths_s(policy, controller, conditions, 4, seed=0)

@@ -13,6 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from hopper_mjx.conditions import Conditions
 from hopper_mjx.env import EnvParams, HopperEnv
 from hopper_mjx.rollout import device_mesh, simulate
 
@@ -42,13 +43,13 @@ def test_compaction_keeps_every_episode_and_computes_only_live_steps(batch):
             s = jax.vmap(lambda pi, si: env.step(si, _policy(pi, si)))(p, s)
             return s, (s.obs, s.done)
 
-        s0 = jax.vmap(env.reset)(r, h, jnp.ones_like(h))
+        s0 = jax.vmap(lambda ri, hi: env.reset(ri, Conditions.nominal(hi)))(r, h)
         return jax.lax.scan(step, s0, None, length=HORIZON)
 
     final, (obs, done) = jax.device_get(jax.jit(plain)(gains, rngs, heights))
     out = jax.device_get(
-        jax.jit(lambda p, r, h: simulate(device_mesh(1), env, _policy, p, r, h, centre, HORIZON, CHUNK))(
-            gains, rngs, heights
+        jax.jit(lambda p, r, c: simulate(device_mesh(1), env, _policy, p, r, c, centre, HORIZON, CHUNK))(
+            gains, rngs, Conditions.grid(1.0, ROWS, drop_height=heights)
         )
     )
     lengths = np.asarray(final.steps)

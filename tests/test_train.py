@@ -6,12 +6,12 @@ import shutil
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from conftest import TINY, learning_columns
 
 from hopper_mjx import cli
+from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import from_dict, to_dict
 from hopper_mjx.config import load as load_config
 from hopper_mjx.env import HopperTask
@@ -117,9 +117,9 @@ def test_short_hopper_run_beats_the_zero_policy(tmp_path):
     train(cfg, tmp_path)
     env, _, evaluate = build(cfg)
     policy, _ = load_policy(tmp_path / "policy_final.npz")
-    key, heights = jax.random.PRNGKey(99), jnp.full((10,), cfg.env.drop_height)
-    learned = float(np.mean(evaluate(policy, key, heights))) * env.dt
-    zero = float(np.mean(evaluate(LinearPolicy.zero(), key, heights))) * env.dt
+    key, starts = jax.random.PRNGKey(99), Conditions.nominal(cfg.env.drop_height, 10, np)
+    learned = float(np.mean(evaluate(policy, key, starts))) * env.dt
+    zero = float(np.mean(evaluate(LinearPolicy.zero(), key, starts))) * env.dt
     assert learned >= 1.4 * zero, (learned, zero)
 
 

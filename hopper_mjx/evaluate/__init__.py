@@ -1,11 +1,11 @@
 """Evaluations of a trained policy: the engines (`engine`), the paper's experiments and their registry
 (`experiments`), and what they write (`reporting`). The names below are the package's public ones."""
 
+from hopper_mjx.conditions import Conditions
 from hopper_mjx.evaluate.engine import (
     CONTROLLERS,
     ENGINES,
     AnyEvaluator,
-    Conditions,
     Controller,
     Evaluator,
     build_evaluator,
@@ -22,8 +22,11 @@ from hopper_mjx.evaluate.experiments import (
     frequency_experiment,
     heights_experiment,
     long_experiment,
+    parameters_experiment,
     perturbation_experiment,
+    push_experiment,
     run_experiment,
+    sensors_experiment,
     strip_indices,
 )
 from hopper_mjx.evaluate.reporting import breaking_points, reached, summarise, wilson_interval
@@ -48,9 +51,12 @@ __all__ = [
     "frequency_experiment",
     "heights_experiment",
     "long_experiment",
+    "parameters_experiment",
     "perturbation_experiment",
+    "push_experiment",
     "reached",
     "run_experiment",
+    "sensors_experiment",
     "strip_indices",
     "summarise",
     "wilson_interval",

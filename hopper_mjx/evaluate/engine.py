@@ -1,15 +1,15 @@
 """The evaluation engines: every experiment's episodes as batches of (controller, condition, seed) rows.
 
 A sweep is a grid of conditions times seeded episodes, and each controller's grid is one batch in one
-jitted call (`rollout.make_row_evaluator`): the rows differ in their drop height, start-perturbation
-scale and control period, all of which are per-row inputs, so one compile serves every sweep of a
-size. Every condition sees the same seeds (common random numbers), so differences between conditions
-are not differences between starts.
+jitted call (`rollout.make_row_evaluator`): the rows differ in their `Conditions` (drop height,
+start-perturbation scale, control hold, push, parameter scales, sensor noise and latency), all of
+which are per-row inputs, so one compile serves every sweep of a size. Every condition sees the same
+seeds (common random numbers), so differences between conditions are not differences between starts.
 
-Lower control rates are emulated on the policy's own environment rather than by building one per rate:
-between decisions a row's action is the one that keeps the previous target (`env.action_for_target`),
-so deciding every k-th control step is the environment at 1/k of its rate (`tests/test_evaluate.py`
-checks both against each other).
+Lower control rates are run on the policy's own environment rather than by building one per rate:
+the environment holds a row's target between its decisions (`Conditions.hold`), so deciding every
+k-th control step is the environment at 1/k of its rate (`tests/test_evaluate.py` checks both
+against each other).
 
 Both engines answer `lengths_s` and `trace`: MJX in float32, batched (`Evaluator`), or native MuJoCo C
 in float64 (`hopper_mjx.native.NativeEvaluator`), from the same seeded starts.
@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Sequence
 from typing import Any
 
 import jax
@@ -27,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
+from hopper_mjx.conditions import Conditions
 from hopper_mjx.env import EnvParams, HopperEnv, State
 from hopper_mjx.lqr import design_lqr
 from hopper_mjx.native import NativeEvaluator
@@ -39,115 +39,86 @@ CONTROLLERS = ("policy", "lqr", "zero")
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
 class Controller:
-    """One batch row's controller: its linear policy, or the LQR if `use_lqr`, deciding every `hold`
-    control steps."""
+    """One batch row's controller: its linear policy, or the LQR if `use_lqr`."""
 
     policy: LinearPolicy
     use_lqr: jax.Array
-    hold: jax.Array
-
-
-@dataclasses.dataclass(frozen=True)
-class Conditions:
-    """A sweep's grid, one entry per condition: drop height (m), perturbation scale, control steps per
-    decision."""
-
-    heights: np.ndarray
-    scales: np.ndarray
-    holds: np.ndarray
-
-    @classmethod
-    def grid(
-        cls,
-        n: int,
-        height: float,
-        heights: Sequence[float] | None = None,
-        scales: Sequence[float] | None = None,
-        holds: Sequence[int] | None = None,
-    ) -> Conditions:
-        """`n` conditions; the ones not swept take the task's drop height, scale 1 and hold 1."""
-
-        def column(values: Sequence[float] | None, default: float, dtype: type) -> np.ndarray:
-            return np.full(n, default, dtype) if values is None else np.asarray(values, dtype)
-
-        return cls(
-            column(heights, height, np.float32), column(scales, 1.0, np.float32), column(holds, 1, np.int32)
-        )
 
 
 class Evaluator:
     """Batched evaluation of a policy and the baselines on one environment, compiled once per batch size.
 
-    The LQR is designed for this environment's model and closed over as constants; it acts on the full
-    state, the linear policies on the observation.
+    The LQR is designed for this environment's (nominal) model and closed over as constants; it acts
+    on the full, true state, the linear policies on the observation as sensed (noise and latency).
+    Conditions that scale a mass run on a second compiled program of an environment that reads the
+    masses per row (`HopperEnv.vary_masses`), built on first use.
     """
 
     def __init__(self, env: HopperEnv, mesh: Mesh, chunk: int = 100):
-        self.env, self.mesh = env, mesh
+        self.env, self.mesh, self.chunk = env, mesh, chunk
         self.lqr = design_lqr(env.mj_model)
         self._lengths = make_row_evaluator(env, mesh, self.act, chunk)
         self._traces: dict[tuple[int, int], Any] = {}
+
+    @functools.cached_property
+    def _lengths_varying_masses(self) -> Any:
+        return make_row_evaluator(
+            HopperEnv(self.env.params, vary_masses=True), self.mesh, self.act, self.chunk
+        )
 
     @property
     def horizon_s(self) -> float:
         return self.env.params.horizon_steps * self.env.dt
 
     def act(self, row: Controller, state: State) -> jax.Array:
-        """The row's decision every `hold` control steps; between them the action whose target is the
-        previous one, as an environment at 1 / hold of the rate would hold it."""
-        period = row.hold * self.env.action_repeat  # simulation steps per decision
-        linear = row.policy(state.obs)
-        act = state.data.act
-        lqr = self.env.action_for_target(act, self.lqr.target(state, period * self.env.dt))
-        decided = jnp.where(row.use_lqr, lqr, linear)
-        return jnp.where(state.steps % period == 0, decided, self.env.action_for_target(act, state.target))
+        """The row's decision (the environment holds it between decisions, `Conditions.hold`)."""
+        period = state.conditions.hold * self.env.action_repeat  # simulation steps per decision
+        lqr = self.env.action_for_target(state.data.act, self.lqr.target(state, period * self.env.dt))
+        return jnp.where(row.use_lqr, lqr, row.policy(state.obs))
 
-    def rows(self, policy: LinearPolicy, controller: str, holds: np.ndarray) -> Controller:
-        """Batch rows of `controller` (one of CONTROLLERS). Every kind carries a policy of the same
+    def rows(self, policy: LinearPolicy, controller: str, n: int) -> Controller:
+        """n batch rows of `controller` (one of CONTROLLERS). Every kind carries a policy of the same
         action scale, since that is a static field: any mix of rows shares one compile."""
         if controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
         linear = policy if controller == "policy" else LinearPolicy.zero(policy.action_scale)
-        n = len(holds)
         return Controller(
             policy=jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), linear),
             use_lqr=jnp.full(n, controller == "lqr"),
-            hold=jnp.asarray(holds, jnp.int32),
         )
 
     def lengths_s(
         self, policy: LinearPolicy, controller: str, conditions: Conditions, episodes: int, seed: int
     ) -> np.ndarray:
         """Episode lengths (s), shape (conditions, episodes), all in one batch; episode e of every
-        condition starts from the same seed, the e-th of `jax.random.split(PRNGKey(seed), episodes)`."""
-        c = len(conditions.heights)
+        condition starts from the same seed, the e-th of `jax.random.split(PRNGKey(seed), episodes)`.
+        `conditions` has one row per condition, or (condition, episode) rows (`Conditions.per_episode`)."""
+        c = len(conditions.hold)
         rngs = jnp.tile(jax.random.split(jax.random.PRNGKey(seed), episodes), (c, 1))
-        rows = self.rows(policy, controller, np.repeat(conditions.holds, episodes))
-        steps = self._lengths(
-            rows,
-            rngs,
-            jnp.asarray(np.repeat(conditions.heights, episodes)),
-            jnp.asarray(np.repeat(conditions.scales, episodes)),
-        )
+        rows = conditions.per_episode(episodes)
+        masses = np.any(rows.frame_mass_scale != 1) or np.any(rows.leg_mass_scale != 1)
+        lengths = self._lengths_varying_masses if masses else self._lengths
+        steps = lengths(self.rows(policy, controller, c * episodes), rngs, rows)
         return np.asarray(steps).reshape(c, episodes) * self.env.dt
 
     def trace(
         self, policy: LinearPolicy, episodes: int, seed: int, every: int, count: int
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """The policy's episodes from the task's drop height, recorded every `every` control steps:
+        """The policy's episodes under the task's conditions, recorded every `every` control steps:
         (lengths in s, records of leg and frame tilt (deg), observation, qpos and rest lengths, each of
         shape (episode, count + 1, ...))."""
         key = (every, count)
         if key not in self._traces:
             self._traces[key] = jax.jit(
-                lambda rows, rngs, heights: record(
-                    self.mesh, self.env, self.act, rows, rngs, heights, self._probe, every, count
+                lambda rows, rngs, conditions: record(
+                    self.mesh, self.env, self.act, rows, rngs, conditions, self._probe, every, count
                 )
             )
-        rows = self.rows(policy, "policy", np.ones(episodes, np.int32))
-        heights = jnp.full(episodes, self.env.params.drop_height, jnp.float32)
+        conditions = Conditions.nominal(self.env.params.drop_height, episodes, np)
         steps, records = self._traces[key](
-            rows, jax.random.split(jax.random.PRNGKey(seed), episodes), heights
+            self.rows(policy, "policy", episodes),
+            jax.random.split(jax.random.PRNGKey(seed), episodes),
+            conditions,
         )
         return np.asarray(steps) * self.env.dt, {k: np.asarray(v) for k, v in records.items()}
 

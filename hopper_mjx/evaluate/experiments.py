@@ -5,6 +5,9 @@ Each experiment writes a figure (PNG), a summary table (CSV) and the raw numbers
 - `heights` (paper Fig. 4): episode length against the drop height;
 - `frequency` (Fig. 5): the policy, trained at one control rate, run at lower rates;
 - `perturbation`: success against the size of the seeded start perturbation;
+- `push`: success against a horizontal push on the frame at a random time and direction;
+- `parameters`: success with masses, cable stiffness and damping, friction and motor speed changed;
+- `sensors`: success with noise on the observation and its latency;
 - `long`: a few episodes of the whole horizon (10 minutes by default), traced at a reduced rate;
 - `frames` (Fig. 3): rendered frames of one drop, as a strip, a GIF and an MP4 (both at half speed).
 
@@ -21,10 +24,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import jax
 import mujoco
 import numpy as np
 
-from hopper_mjx.evaluate.engine import CONTROLLERS, AnyEvaluator, Conditions
+from hopper_mjx.conditions import SCALE_FIELDS, Conditions, push
+from hopper_mjx.evaluate.engine import CONTROLLERS, AnyEvaluator
 from hopper_mjx.evaluate.reporting import (
     GIF_FPS,
     plot_long,
@@ -42,6 +47,31 @@ from hopper_mjx.render import render_frames, save_mp4
 HEIGHTS_M = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
 HOLDS = (1, 2, 3, 4, 5, 8, 10)  # control steps per decision: 1000, 500, 333, 250, 200, 125, 100 Hz
 SCALES = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
+PUSH_IMPULSES_N_S = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
+PUSH_TIME_S = (2.0, 15.0)
+PUSH_DURATION_S = 0.1  # a shove, not a blow: 2 N s is 20 N for 0.1 s, a tenth of the robot's weight
+PARAMETER_CHANGES = (
+    ("mass", 0.8),
+    ("mass", 1.2),
+    ("stiffness", 0.8),
+    ("stiffness", 1.2),
+    ("damping", 0.8),
+    ("damping", 1.2),
+    ("friction", 0.8),
+    ("friction", 1.2),
+    ("motor_speed", 0.7),
+    ("motor_speed", 0.5),
+)
+SENSOR_CASES = (  # (position noise m, velocity noise m/s, latency control steps)
+    (0.0, 0.0, 0),
+    (0.0005, 0.005, 0),
+    (0.001, 0.01, 0),
+    (0.002, 0.02, 0),
+    (0.0, 0.0, 1),
+    (0.0, 0.0, 2),
+    (0.0, 0.0, 5),
+    (0.001, 0.01, 2),
+)
 LONG_HORIZON_STEPS = 600_000  # 10 minutes of 1 ms steps
 # 10 records per simulated second: 10 minutes is 6001 records (about 1.6 MB) per episode.
 LONG_RECORD_S = 0.1
@@ -88,7 +118,7 @@ def heights_experiment(
     heights: Sequence[float] = HEIGHTS_M,
 ) -> list[dict[str, Any]]:
     """Episode length against the drop height (paper Fig. 4) for the policy, the LQR and doing nothing."""
-    conditions = Conditions.grid(len(heights), evaluator.env.params.drop_height, heights=heights)
+    conditions = Conditions.grid(evaluator.env.params.drop_height, len(heights), drop_height=heights)
     results = _sweep(evaluator, policy, conditions, CONTROLLERS, episodes, seed)
     meta = _meta(evaluator, "heights", episodes, seed)
     table = write_outputs(out, "heights", "height_m", list(heights), results, meta)
@@ -113,7 +143,7 @@ def frequency_experiment(
 ) -> list[dict[str, Any]]:
     """Episode length against the control rate (paper Fig. 5): the policy decides every k-th control
     step of its own rate and holds its target between, k = `holds`; the LQR likewise."""
-    conditions = Conditions.grid(len(holds), evaluator.env.params.drop_height, holds=holds)
+    conditions = Conditions.grid(evaluator.env.params.drop_height, len(holds), hold=holds)
     results = _sweep(evaluator, policy, conditions, CONTROLLERS, episodes, seed)
     hz = evaluator.env.params.control_frequency_hz / np.asarray(holds, float)
     meta = {**_meta(evaluator, "frequency", episodes, seed), "holds": list(holds)}
@@ -140,7 +170,7 @@ def perturbation_experiment(
 ) -> list[dict[str, Any]]:
     """Success against the start perturbation: scale s bounds the start tilt by s * start_tilt_deg and
     the rotation rate by s * start_ang_vel. The zero policy is left out: it falls at the task's start."""
-    conditions = Conditions.grid(len(scales), evaluator.env.params.drop_height, scales=scales)
+    conditions = Conditions.grid(evaluator.env.params.drop_height, len(scales), perturbation_scale=scales)
     results = _sweep(evaluator, policy, conditions, ("policy", "lqr"), episodes, seed)
     meta = _meta(evaluator, "perturbation", episodes, seed)
     table = write_outputs(out, "perturbation", "scale", list(scales), results, meta)
@@ -154,6 +184,113 @@ def perturbation_experiment(
         f"{p.start_ang_vel:g} rad/s",
         f"success against start perturbation ({episodes} seeded episodes each)",
         ticks=[f"{s:g}" for s in scales],
+    )
+    return table
+
+
+def push_experiment(
+    evaluator: AnyEvaluator,
+    policy: LinearPolicy,
+    out: Path,
+    episodes: int = 10,
+    seed: int = 0,
+    impulses: Sequence[float] = PUSH_IMPULSES_N_S,
+) -> list[dict[str, Any]]:
+    """Success against a horizontal push on the frame: an impulse (N s) spread over PUSH_DURATION_S,
+    at a time uniform in PUSH_TIME_S and in a uniform direction, both drawn per episode from `seed`
+    (the same draws at every impulse). The zero policy is left out: it falls before any push."""
+    env = evaluator.env
+    draws = np.random.default_rng(seed)
+    start_s = draws.uniform(*PUSH_TIME_S, episodes)
+    angle = draws.uniform(0.0, 2 * np.pi, episodes)
+    c = len(impulses)
+    base = Conditions.nominal(env.params.drop_height, c * episodes, np)
+    rows = push(
+        base, np.repeat(impulses, episodes), np.tile(start_s, c), np.tile(angle, c), PUSH_DURATION_S, env.dt
+    )
+    conditions = jax.tree_util.tree_map(lambda x: x.reshape(c, episodes, *x.shape[1:]), rows)
+    results = _sweep(evaluator, policy, conditions, ("policy", "lqr"), episodes, seed)
+    meta = {
+        **_meta(evaluator, "push", episodes, seed),
+        "push_duration_s": PUSH_DURATION_S,
+        "push_time_s": list(PUSH_TIME_S),
+        "push_start_s": start_s.tolist(),
+        "push_angle_rad": angle.tolist(),
+    }
+    table = write_outputs(out, "push", "impulse_n_s", list(impulses), results, meta)
+    plot_sweep(
+        out / "push.png",
+        np.asarray(impulses, float),
+        results,
+        evaluator.horizon_s,
+        f"horizontal impulse on the frame (N s, over {PUSH_DURATION_S:g} s, at {PUSH_TIME_S[0]:g}-"
+        f"{PUSH_TIME_S[1]:g} s)",
+        f"success against a push ({episodes} seeded episodes each)",
+    )
+    return table
+
+
+def parameters_experiment(
+    evaluator: AnyEvaluator,
+    policy: LinearPolicy,
+    out: Path,
+    episodes: int = 10,
+    seed: int = 0,
+    changes: Sequence[tuple[str, float]] = PARAMETER_CHANGES,
+) -> list[dict[str, Any]]:
+    """Success with the model's parameters changed, one at a time (`PARAMETER_CHANGES`: "mass"
+    scales both links' masses together, the rest name a `Conditions` scale field without its
+    `_scale`)."""
+    env = evaluator.env
+    columns: dict[str, list[float]] = {name: [1.0] * len(changes) for name in SCALE_FIELDS}
+    for i, (name, scale) in enumerate(changes):
+        for field in ("frame_mass_scale", "leg_mass_scale") if name == "mass" else (f"{name}_scale",):
+            columns[field][i] = scale
+    conditions = Conditions.grid(env.params.drop_height, len(changes), **columns)
+    results = _sweep(evaluator, policy, conditions, ("policy", "lqr"), episodes, seed)
+    labels = [f"{name} x{scale:g}" for name, scale in changes]
+    meta = _meta(evaluator, "parameters", episodes, seed)
+    table = write_outputs(out, "parameters", "change", labels, results, meta)
+    plot_sweep(
+        out / "parameters.png",
+        np.arange(len(changes)),
+        results,
+        evaluator.horizon_s,
+        "parameter change (the LQR is designed for the nominal model)",
+        f"success against model parameters ({episodes} seeded episodes each)",
+        ticks=labels,
+    )
+    return table
+
+
+def sensors_experiment(
+    evaluator: AnyEvaluator,
+    policy: LinearPolicy,
+    out: Path,
+    episodes: int = 10,
+    seed: int = 0,
+    cases: Sequence[tuple[float, float, int]] = SENSOR_CASES,
+) -> list[dict[str, Any]]:
+    """Success with sensor noise and latency: each case is (position noise std m, velocity noise std
+    m/s, latency in control steps). The policy alone: the LQR reads the true state."""
+    env = evaluator.env
+    pos, vel, lat = (list(x) for x in zip(*cases, strict=True))
+    conditions = Conditions.grid(
+        env.params.drop_height, len(cases), position_noise_m=pos, velocity_noise_m_s=vel, latency_steps=lat
+    )
+    results = _sweep(evaluator, policy, conditions, ("policy",), episodes, seed)
+    control_ms = env.action_repeat * env.dt * 1e3
+    labels = [f"{p * 1e3:g} mm, {v:g} m/s, {n * control_ms:g} ms" for p, v, n in cases]
+    meta = _meta(evaluator, "sensors", episodes, seed)
+    table = write_outputs(out, "sensors", "noise_pos_vel_latency", labels, results, meta)
+    plot_sweep(
+        out / "sensors.png",
+        np.arange(len(cases)),
+        results,
+        evaluator.horizon_s,
+        "sensor noise std (positions, velocities) and latency",
+        f"success against sensor noise and latency ({episodes} seeded episodes each)",
+        ticks=labels,
     )
     return table
 
@@ -287,6 +424,9 @@ EXPERIMENTS: dict[str, Experiment] = {
     "heights": Experiment(heights_experiment, 10, breaking_column="height_m"),
     "frequency": Experiment(frequency_experiment, 10),
     "perturbation": Experiment(perturbation_experiment, 10, breaking_column="scale"),
+    "push": Experiment(push_experiment, 10, breaking_column="impulse_n_s"),
+    "parameters": Experiment(parameters_experiment, 10),
+    "sensors": Experiment(sensors_experiment, 10),
     "long": Experiment(long_experiment, 4, horizon_steps=LONG_HORIZON_STEPS),
     "frames": Experiment(frames_experiment, None),
 }

@@ -1,0 +1,289 @@
+"""What one episode is run under, besides its policy and its seed: the per-episode conditions.
+
+A `Conditions` holds an episode's drop height, start-perturbation scale, control hold (the policy
+decides every `hold` control steps and its target is held between), a horizontal push on the frame,
+scales of the model's physical parameters, and the sensor noise and latency of the observation the
+policy reads. With a leading axis it holds a batch's, one row per episode: the MJX environment reads
+them from its `State`, so the rows of one batch (ARS's rollouts, an evaluation's grid) may all differ
+and still share one compiled step. The native engine (`hopper_mjx.native`) applies the same numbers.
+
+`ConditionRanges` (a config's `conditions` section) says how training draws them: each field is a
+[low, high] range, uniform; the default is the task as written (every range a single point), so a
+config without the section trains as before. `ConditionRanges.sample` draws a batch, in JAX.
+
+The parameter scales change the MJCF's numbers, the one place the physics lives (`scaled_fields`):
+a body's mass scale multiplies its mass and inertia, and divides the inverse weights MuJoCo computes
+from them at compile time (`mj_setConst` gives exactly that for these free bodies; see the tests);
+the stiffness scale multiplies each cable's gain and the matching bias term (k), so the pretension
+at the start scales with it; the damping scale the velocity bias term (c); the friction scale every
+geom's sliding friction (a contact takes the larger of its pair's); the motor-speed scale the
+actuators' control range (the rest-length speed limit).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+MAX_LATENCY_STEPS = 10
+"""The longest sensor latency, in control steps (10 ms at the default 1 kHz): every environment
+state carries this many past observations, so the latency of each row can be chosen per episode."""
+
+SCALE_FIELDS = (
+    "frame_mass_scale",
+    "leg_mass_scale",
+    "stiffness_scale",
+    "damping_scale",
+    "friction_scale",
+    "motor_speed_scale",
+)
+MASS_FIELDS = ("body_mass", "body_inertia", "body_invweight0", "dof_invweight0", "body_subtreemass")
+"""The model arrays a mass scale changes. Batching them per row costs about a quarter more per MJX
+step (measured: 0.146 s against 0.118 s for 100 steps of 64 rows), so an environment built without
+`vary_masses` leaves them as compiled constants; the other scales cost nothing measurable."""
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Conditions:
+    """One episode's conditions (or a batch's, with a leading axis). Push times are simulation steps
+    since the drop: the force `push_force` (N, world axes, on the frame's centre of mass) acts from
+    step `push_start_step` up to `push_end_step`. Noise is one standard deviation, added to every
+    observation the policy reads: `position_noise_m` to the rest lengths and node positions,
+    `velocity_noise_m_s` to the node velocities; `latency_steps` delays that observation by whole
+    control steps (up to MAX_LATENCY_STEPS)."""
+
+    drop_height: Any
+    perturbation_scale: Any
+    hold: Any
+    push_start_step: Any
+    push_end_step: Any
+    push_force: Any
+    frame_mass_scale: Any
+    leg_mass_scale: Any
+    stiffness_scale: Any
+    damping_scale: Any
+    friction_scale: Any
+    motor_speed_scale: Any
+    position_noise_m: Any
+    velocity_noise_m_s: Any
+    latency_steps: Any
+
+    @classmethod
+    def nominal(cls, drop_height: float, n: int | None = None, xp: Any = jnp) -> Conditions:
+        """The task as written, from `drop_height`: one episode's (n None) or n rows of them."""
+        shape = () if n is None else (n,)
+
+        def full(value: float, dtype: Any, extra: tuple[int, ...] = ()) -> Any:
+            return xp.full(shape + extra, value, dtype)
+
+        return cls(
+            drop_height=full(drop_height, xp.float32),
+            perturbation_scale=full(1.0, xp.float32),
+            hold=full(1, xp.int32),
+            push_start_step=full(0, xp.int32),
+            push_end_step=full(0, xp.int32),
+            push_force=full(0.0, xp.float32, (3,)),
+            **{name: full(1.0, xp.float32) for name in SCALE_FIELDS},
+            position_noise_m=full(0.0, xp.float32),
+            velocity_noise_m_s=full(0.0, xp.float32),
+            latency_steps=full(0, xp.int32),
+        )
+
+    @classmethod
+    def grid(cls, task_height: float, n: int, **columns: Any) -> Conditions:
+        """n rows (numpy) of the task's conditions from `task_height`, with the named fields set per
+        row from `columns` (each n values, or n x 3 for `push_force`)."""
+        base = cls.nominal(task_height, n, np)
+        return base.replace(
+            **{
+                k: np.asarray(v, getattr(base, k).dtype).reshape(getattr(base, k).shape)
+                for k, v in columns.items()
+            }
+        )
+
+    def replace(self, **changes: Any) -> Conditions:
+        return dataclasses.replace(self, **changes)
+
+    def per_episode(self, episodes: int) -> Conditions:
+        """Flat rows (numpy), condition-major: rows of shape (c,) repeated `episodes` times each, or
+        of shape (c, episodes) (each episode its own, e.g. its push time) flattened."""
+        if np.ndim(self.hold) == 2:
+            return jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(-1, *np.shape(x)[2:]), self)
+        return jax.tree_util.tree_map(lambda x: np.repeat(np.asarray(x), episodes, axis=0), self)
+
+    def row(self, i: int) -> Conditions:
+        """Row i as numpy scalars (native episodes)."""
+        return jax.tree_util.tree_map(lambda x: np.asarray(x)[i], self)
+
+    def noise_scale(self, xp: Any = jnp) -> Any:
+        """Per-observation noise std (44,): positions for the 8 rest lengths and 18 node positions,
+        velocities for the 18 node velocities."""
+        pos = self.position_noise_m * xp.ones(26)
+        vel = self.velocity_noise_m_s * xp.ones(18)
+        return xp.concatenate([pos, vel])
+
+
+def _subtree_masses(mass: Any, parents: np.ndarray, xp: Any) -> Any:
+    """Each body's subtree mass, from the bodies' masses (children come after parents in MuJoCo)."""
+    subtree = [mass[b] for b in range(len(parents))]
+    for b in range(len(parents) - 1, 0, -1):
+        subtree[int(parents[b])] = subtree[int(parents[b])] + subtree[b]
+    return xp.stack(subtree)
+
+
+def scaled_fields(model: mujoco.MjModel, c: Conditions, xp: Any = jnp, masses: bool = True) -> dict[str, Any]:
+    """The model arrays that one episode's parameter scales change, from the native model's values:
+    written once for jax.numpy (MJX, per row under `vmap`) and numpy (the native engine)."""
+    cast = (lambda x: jnp.asarray(x, jnp.float32)) if xp is jnp else (lambda x: np.array(x, np.float64))
+    gain, bias = cast(model.actuator_gainprm), cast(model.actuator_biasprm)
+    k, c_damp = c.stiffness_scale, c.damping_scale
+    fields = {
+        "actuator_gainprm": xp.concatenate([gain[:, :1] * k, gain[:, 1:]], axis=1),
+        "actuator_biasprm": xp.concatenate(
+            [bias[:, :1], bias[:, 1:2] * k, bias[:, 2:3] * c_damp, bias[:, 3:]], axis=1
+        ),
+        "geom_friction": xp.concatenate(
+            [cast(model.geom_friction)[:, :1] * c.friction_scale, cast(model.geom_friction)[:, 1:]], axis=1
+        ),
+        "actuator_ctrlrange": cast(model.actuator_ctrlrange) * c.motor_speed_scale,
+    }
+    if masses:
+        frame, leg = model.body("frame").id, model.body("leg").id
+        ones = xp.ones(())
+        body = xp.stack(
+            [
+                c.frame_mass_scale * ones if b == frame else c.leg_mass_scale * ones if b == leg else ones
+                for b in range(model.nbody)
+            ]
+        )
+        mass = cast(model.body_mass) * body
+        fields |= {
+            "body_mass": mass,
+            "body_inertia": cast(model.body_inertia) * body[:, None],
+            "body_invweight0": cast(model.body_invweight0) / body[:, None],
+            "dof_invweight0": cast(model.dof_invweight0) / body[model.dof_bodyid],
+            "body_subtreemass": _subtree_masses(mass, model.body_parentid, xp),
+        }
+    return fields
+
+
+def native_model(model: mujoco.MjModel, c: Conditions) -> mujoco.MjModel:
+    """A copy of the native model with one episode's parameter scales applied."""
+    copy = model.__copy__()
+    for name, value in scaled_fields(model, c, np).items():
+        getattr(copy, name)[:] = value
+    return copy
+
+
+def _range(name: str, value: tuple[float, float], low: float, high: float = math.inf) -> None:
+    lo, hi = value
+    if not (low <= lo <= hi <= high):
+        bound = f"[{low:g}, {high:g}]" if math.isfinite(high) else f"at least {low:g}"
+        raise ValueError(f"{name}: [{lo!r}, {hi!r}] must be a range [low, high] with low <= high, {bound}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ConditionRanges:
+    """How training draws each rollout's conditions (the + and - rollout of a direction share them).
+
+    Every field but the push's probability and duration is a [low, high] range drawn uniformly
+    (`hold` and `latency_steps` as whole numbers, both ends included); the default is the task as
+    written. `drop_height_m` None keeps the env's `drop_height`. A rollout is pushed with probability
+    `push_probability`, once, with an impulse uniform in `push_impulse_n_s` (N s) spread evenly over
+    `push_duration_s`, starting at a time uniform in `push_time_s`, in a uniformly drawn horizontal
+    direction.
+    """
+
+    drop_height_m: tuple[float, float] | None = None
+    perturbation_scale: tuple[float, float] = (1.0, 1.0)
+    hold: tuple[int, int] = (1, 1)
+    push_probability: float = 0.0
+    push_impulse_n_s: tuple[float, float] = (0.0, 0.0)
+    push_time_s: tuple[float, float] = (2.0, 15.0)
+    push_duration_s: float = 0.1
+    frame_mass_scale: tuple[float, float] = (1.0, 1.0)
+    leg_mass_scale: tuple[float, float] = (1.0, 1.0)
+    stiffness_scale: tuple[float, float] = (1.0, 1.0)
+    damping_scale: tuple[float, float] = (1.0, 1.0)
+    friction_scale: tuple[float, float] = (1.0, 1.0)
+    motor_speed_scale: tuple[float, float] = (1.0, 1.0)
+    position_noise_m: tuple[float, float] = (0.0, 0.0)
+    velocity_noise_m_s: tuple[float, float] = (0.0, 0.0)
+    latency_steps: tuple[int, int] = (0, 0)
+
+    def validate(self) -> None:
+        if self.drop_height_m is not None:
+            _range("drop_height_m", self.drop_height_m, 0.0, 10.0)
+        _range("perturbation_scale", self.perturbation_scale, 0.0, 100.0)
+        _range("hold", self.hold, 1, 1000)
+        if not 0.0 <= self.push_probability <= 1.0:
+            raise ValueError(f"push_probability: {self.push_probability!r} must be in [0, 1]")
+        _range("push_impulse_n_s", self.push_impulse_n_s, 0.0, 1000.0)
+        _range("push_time_s", self.push_time_s, 0.0)
+        if not 0.0 < self.push_duration_s <= 10.0:
+            raise ValueError(f"push_duration_s: {self.push_duration_s!r} must be in (0, 10] s")
+        for name in SCALE_FIELDS:
+            _range(name, getattr(self, name), 0.1, 10.0)
+        _range("position_noise_m", self.position_noise_m, 0.0, 1.0)
+        _range("velocity_noise_m_s", self.velocity_noise_m_s, 0.0, 10.0)
+        _range("latency_steps", self.latency_steps, 0, MAX_LATENCY_STEPS)
+
+    @property
+    def varies_masses(self) -> bool:
+        return self.frame_mass_scale != (1.0, 1.0) or self.leg_mass_scale != (1.0, 1.0)
+
+    def sample(self, rng: jax.Array, n: int, drop_height: float, dt: float) -> Conditions:
+        """n rows drawn from these ranges; `drop_height` stands in for `drop_height_m` None and `dt`
+        (the simulation step, s) turns push times into steps."""
+        keys = iter(jax.random.split(rng, 20))
+
+        def uniform(bounds: tuple[float, float]) -> jax.Array:
+            return jax.random.uniform(next(keys), (n,), minval=bounds[0], maxval=bounds[1])
+
+        def integers(bounds: tuple[int, int]) -> jax.Array:
+            return jax.random.randint(next(keys), (n,), bounds[0], bounds[1] + 1, jnp.int32)
+
+        heights = self.drop_height_m or (drop_height, drop_height)
+        pushed = jax.random.bernoulli(next(keys), self.push_probability, (n,))
+        impulse = jnp.where(pushed, uniform(self.push_impulse_n_s), 0.0)
+        angle = jax.random.uniform(next(keys), (n,), maxval=2 * jnp.pi)
+        duration = max(1, round(self.push_duration_s / dt))
+        start = jnp.round(uniform(self.push_time_s) / dt).astype(jnp.int32)
+        force = impulse / (duration * dt)
+        return Conditions(
+            drop_height=uniform(heights),
+            perturbation_scale=uniform(self.perturbation_scale),
+            hold=integers(self.hold),
+            push_start_step=start,
+            push_end_step=start + duration,
+            push_force=jnp.stack([force * jnp.cos(angle), force * jnp.sin(angle), jnp.zeros(n)], axis=1),
+            **{name: uniform(getattr(self, name)) for name in SCALE_FIELDS},
+            position_noise_m=uniform(self.position_noise_m),
+            velocity_noise_m_s=uniform(self.velocity_noise_m_s),
+            latency_steps=integers(self.latency_steps),
+        )
+
+
+def push(
+    base: Conditions, impulse_n_s: Any, start_s: Any, angle: Any, duration_s: float, dt: float
+) -> Conditions:
+    """`base` (numpy rows) with one push each: impulse (N s) spread over `duration_s`, from `start_s`,
+    in the horizontal direction `angle` (rad)."""
+    steps = max(1, round(duration_s / dt))
+    start = np.round(np.asarray(start_s) / dt).astype(np.int32)
+    force = np.asarray(impulse_n_s, np.float32) / (steps * dt)
+    angle = np.asarray(angle)
+    return base.replace(
+        push_start_step=start,
+        push_end_step=start + steps,
+        push_force=np.stack(
+            [force * np.cos(angle), force * np.sin(angle), np.zeros_like(force)], axis=-1
+        ).astype(np.float32),
+    )
