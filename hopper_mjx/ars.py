@@ -153,8 +153,9 @@ class ARS:
         starts = jax.random.split(k_start, n)
         # Drawn from a key folded off the starts' key, so that the task's own ranges leave every
         # other draw as it was before conditions existed.
+        fraction = self.ranges.fraction(state.iteration)
         conditions = self.ranges.sample(
-            jax.random.fold_in(k_start, 1), n, self.env.params.drop_height, self.env.dt
+            jax.random.fold_in(k_start, 1), n, self.env.params.drop_height, self.env.dt, fraction
         )
         both = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x]), conditions)
         return rng, deltas, weights, jnp.concatenate([starts, starts]), both

@@ -195,7 +195,10 @@ class ConditionRanges:
 
     Every field but the push's probability and duration is a [low, high] range drawn uniformly
     (`hold` and `latency_steps` as whole numbers, both ends included); the default is the task as
-    written. `drop_height_m` None keeps the env's `drop_height`. A rollout is pushed with probability
+    written. `drop_height_m` None keeps the env's `drop_height`. `ramp_iterations` > 0 widens the
+    draws linearly from the task's own conditions at iteration 0 to the full ranges at that
+    iteration (a curriculum; `sample`'s `fraction`); evaluations always draw from the full ranges.
+    A rollout is pushed with probability
     `push_probability`, once, with an impulse uniform in `push_impulse_n_s` (N s) spread evenly over
     `push_duration_s`, starting at a time uniform in `push_time_s`, in a uniformly drawn horizontal
     direction.
@@ -217,6 +220,7 @@ class ConditionRanges:
     position_noise_m: tuple[float, float] = (0.0, 0.0)
     velocity_noise_m_s: tuple[float, float] = (0.0, 0.0)
     latency_steps: tuple[int, int] = (0, 0)
+    ramp_iterations: int = 0
 
     def validate(self) -> None:
         if self.drop_height_m is not None:
@@ -226,7 +230,7 @@ class ConditionRanges:
         if not 0.0 <= self.push_probability <= 1.0:
             raise ValueError(f"push_probability: {self.push_probability!r} must be in [0, 1]")
         _range("push_impulse_n_s", self.push_impulse_n_s, 0.0, 1000.0)
-        _range("push_time_s", self.push_time_s, 0.0)
+        _range("push_time_s", self.push_time_s, 0.0, 1e6)  # int32 steps of 1 ms reach 2e6 s
         if not 0.0 < self.push_duration_s <= 10.0:
             raise ValueError(f"push_duration_s: {self.push_duration_s!r} must be in (0, 10] s")
         for name in SCALE_FIELDS:
@@ -234,14 +238,25 @@ class ConditionRanges:
         _range("position_noise_m", self.position_noise_m, 0.0, 1.0)
         _range("velocity_noise_m_s", self.velocity_noise_m_s, 0.0, 10.0)
         _range("latency_steps", self.latency_steps, 0, MAX_LATENCY_STEPS)
+        if not 0 <= self.ramp_iterations <= 1_000_000:
+            raise ValueError(f"ramp_iterations: {self.ramp_iterations!r} must be in [0, 1000000]")
+
+    def fraction(self, iteration: jax.Array) -> jax.Array:
+        """How far training's draws reach into the ranges at `iteration`: 1 without a ramp."""
+        if self.ramp_iterations == 0:
+            return jnp.ones(())
+        return jnp.clip(iteration / self.ramp_iterations, 0.0, 1.0)
 
     @property
     def varies_masses(self) -> bool:
         return self.frame_mass_scale != (1.0, 1.0) or self.leg_mass_scale != (1.0, 1.0)
 
-    def sample(self, rng: jax.Array, n: int, drop_height: float, dt: float) -> Conditions:
+    def sample(
+        self, rng: jax.Array, n: int, drop_height: float, dt: float, fraction: jax.Array | float = 1.0
+    ) -> Conditions:
         """n rows drawn from these ranges; `drop_height` stands in for `drop_height_m` None and `dt`
-        (the simulation step, s) turns push times into steps."""
+        (the simulation step, s) turns push times into steps. `fraction` < 1 (a ramp) moves every
+        draw that far from the task's own value toward it (whole numbers rounded): 0 is the task."""
         keys = iter(jax.random.split(rng, 20))
 
         def uniform(bounds: tuple[float, float]) -> jax.Array:
@@ -257,7 +272,7 @@ class ConditionRanges:
         duration = max(1, round(self.push_duration_s / dt))
         start = jnp.round(uniform(self.push_time_s) / dt).astype(jnp.int32)
         force = impulse / (duration * dt)
-        return Conditions(
+        drawn = Conditions(
             drop_height=uniform(heights),
             perturbation_scale=uniform(self.perturbation_scale),
             hold=integers(self.hold),
@@ -269,6 +284,15 @@ class ConditionRanges:
             velocity_noise_m_s=uniform(self.velocity_noise_m_s),
             latency_steps=integers(self.latency_steps),
         )
+        nominal = Conditions.nominal(drop_height, n)
+
+        def toward(task: jax.Array, value: jax.Array) -> jax.Array:
+            moved = task + fraction * (value - task)
+            moved = jnp.round(moved).astype(value.dtype) if value.dtype == jnp.int32 else moved
+            return jnp.where(jnp.asarray(fraction) >= 1.0, value, moved)
+
+        moved = jax.tree_util.tree_map(toward, nominal, drawn)
+        return moved.replace(push_start_step=drawn.push_start_step, push_end_step=drawn.push_end_step)
 
 
 def push(

@@ -103,7 +103,6 @@ import tempfile
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -162,6 +161,158 @@ for i, (ax, frame) in enumerate(zip(axes, frames, strict=True)):
 ]
 
 
+ROBUST = [
+    (
+        "md",
+        "# Two policies side by side: the paper's and the robust one\n\n`policies/paper.npz` was trained on "
+        "the paper's task (1 m drop, 1000 Hz); `policies/robust.npz` under randomised conditions (drop "
+        "height, control rate, pushes, model parameters, sensor noise and latency: "
+        "`experiments/configs/robust.json`). Both are one static linear map W from 44 observations to 8 "
+        "cable targets. Below: one drop of each, phase by phase; cable tensions and rest lengths over time; "
+        "and how often each stands as the conditions get harder.",
+    ),
+    ("code", SETUP),
+    (
+        "code",
+        """\
+import dataclasses
+from pathlib import Path
+
+import jax
+import matplotlib.pyplot as plt
+import numpy as np
+
+from hopper_mjx import evaluate as ev
+from hopper_mjx.conditions import Conditions, push
+from hopper_mjx.config import from_dict
+from hopper_mjx.env import HopperEnv, quat_to_mat
+from hopper_mjx.policy import load_policy
+
+root = Path.cwd() if (Path.cwd() / "policies").exists() else Path.cwd().parent
+policies = {name: load_policy(root / "policies" / f"{name}.npz") for name in ("paper", "robust")}
+params = from_dict(policies["paper"][1]).env
+assert params == from_dict(policies["robust"][1]).env  # the same task: one environment serves both
+""",
+    ),
+    ("code", "# SMALL\nSECONDS = 3.0\nEPISODES = 20\nHORIZON_STEPS = 20000"),
+    (
+        "md",
+        "## One drop, phase by phase\n\nThe same seeded 1 m drop for both policies, every control step: "
+        "the fall (foot above the floor), the impact (foot down, centre still moving down), the rebound "
+        "(centre moving up) and the stance. Tensions are the cables' pull (MuJoCo's actuator force, "
+        "negated); rest lengths are the policy's commands as the motors have followed them.",
+    ),
+    (
+        "code",
+        """\
+env = HopperEnv(params)
+steps = round(SECONDS / env.dt)
+foot_local = env.mj_model.site("n4").pos
+foot_radius = env.mj_model.geom("n4").size[0]
+leg_vz = env.mj_model.joint("leg").dofadr[0] + 2  # the leg's vertical velocity in qvel
+
+
+def trace(policy):
+    def body(s, _):
+        s = env.step(s, policy(s.obs))
+        return s, (s.data.qpos, s.data.qvel, s.data.act, -s.data.actuator_force, s.done)
+
+    run = jax.jit(lambda s: jax.lax.scan(body, s, None, steps))
+    return jax.device_get(run(env.reset(jax.random.PRNGKey(0)))[1])
+
+
+def foot_gap(qpos):
+    # Height of the foot cap's lowest point above the floor (m), per step.
+    leg = qpos[:, env.leg_qadr : env.leg_qadr + 7]
+    return np.array([p[2] + (quat_to_mat(p[3:], np) @ foot_local)[2] - foot_radius for p in leg])
+
+
+def phases(qvel, gap):
+    # Steps of the touchdown, of the deepest point (centre stops moving down), of the rebound's top.
+    touch = int(np.argmax(gap <= 1e-3))
+    vz = qvel[:, leg_vz]
+    bottom = touch + int(np.argmax(vz[touch:] >= 0))
+    top = bottom + int(np.argmax(vz[bottom:] <= 0))
+    return touch, bottom, top
+
+
+t = np.arange(1, steps + 1) * env.dt
+fig, axes = plt.subplots(4, 2, figsize=(12, 10), sharex=True)
+for col, (name, (policy, _)) in enumerate(policies.items()):
+    qpos, qvel, act, tension, done = trace(policy)
+    alive = ~done
+    leg_tilt = np.degrees([env.angles(q, np)[0] for q in qpos])
+    touch, bottom, top = phases(qvel, foot_gap(qpos))
+    axes[0, col].plot(t, qpos[:, env.leg_qadr + 2], label="leg centre height (m)")
+    axes[1, col].plot(t, np.where(alive, leg_tilt, np.nan))
+    axes[2, col].plot(t, tension)
+    axes[3, col].plot(t, act * 100)
+    for ax in axes[:, col]:
+        for x in (touch, bottom, top):
+            ax.axvline(t[x], color="k", lw=0.6, ls=":")
+        ax.grid(alpha=0.3)
+    times = f"touchdown {t[touch]:.3f} s, deepest {t[bottom]:.3f} s, rebound top {t[top]:.3f} s"
+    axes[0, col].set_title(f"{name}: {times} (dotted)")
+axes[0, 0].set_ylabel("leg centre height (m)")
+axes[1, 0].set_ylabel("leg tilt (deg)")
+axes[2, 0].set_ylabel("cable tension (N)")
+axes[3, 0].set_ylabel("rest length (cm)")
+axes[3, 0].set_xlabel("time (s)")
+axes[3, 1].set_xlabel("time (s)")
+fig.tight_layout()
+""",
+    ),
+    (
+        "md",
+        "## Robustness curves\n\n`EPISODES` seeded episodes per condition, the same seeds for both policies "
+        "(`experiments/robustness.py` runs the full table with 100, on both engines).",
+    ),
+    (
+        "code",
+        """\
+evaluator = ev.build_evaluator(dataclasses.replace(params, horizon_steps=HORIZON_STEPS))
+rng = np.random.default_rng(0)
+n = len(ev.PUSH_IMPULSES_N_S)
+start_s, angle = rng.uniform(*ev.PUSH_TIME_S, EPISODES), rng.uniform(0, 2 * np.pi, EPISODES)
+pushes = push(
+    Conditions.nominal(params.drop_height, n * EPISODES, np),
+    np.repeat(ev.PUSH_IMPULSES_N_S, EPISODES),
+    np.tile(start_s, n),
+    np.tile(angle, n),
+    ev.PUSH_DURATION_S,
+    env.dt,
+)
+sweeps = {
+    "drop height (m)": (
+        ev.HEIGHTS_M,
+        Conditions.grid(params.drop_height, len(ev.HEIGHTS_M), drop_height=ev.HEIGHTS_M),
+    ),
+    "control rate (Hz), held": (
+        [params.control_frequency_hz / k for k in ev.HOLDS],
+        Conditions.grid(params.drop_height, len(ev.HOLDS), hold=ev.HOLDS),
+    ),
+    "push (N s)": (
+        ev.PUSH_IMPULSES_N_S,
+        jax.tree_util.tree_map(lambda x: x.reshape(n, EPISODES, *x.shape[1:]), pushes),
+    ),
+}
+fig, axes = plt.subplots(1, len(sweeps), figsize=(15, 4))
+for ax, (label, (values, conditions)) in zip(axes, sweeps.items(), strict=True):
+    for name, (policy, _) in policies.items():
+        lengths = evaluator.lengths_s(policy, "policy", conditions, EPISODES, seed=1)
+        ax.plot(values, ev.reached(lengths, evaluator.horizon_s).mean(1), "o-", label=name)
+    ax.set_xlabel(label)
+    ax.set_ylabel(f"stand {evaluator.horizon_s:g} s")
+    ax.set_ylim(-0.05, 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend()
+axes[1].invert_xaxis()
+fig.tight_layout()
+""",
+    ),
+]
+
+
 def write(name: str, cells: list[tuple[str, str]]) -> None:
     nb = nbformat.v4.new_notebook()
     nb.cells = [
@@ -175,3 +326,4 @@ def write(name: str, cells: list[tuple[str, str]]) -> None:
 if __name__ == "__main__":
     write("01_model.ipynb", MODEL)
     write("02_train_and_evaluate.ipynb", TRAIN)
+    write("03_robustness.ipynb", ROBUST)

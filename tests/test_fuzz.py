@@ -40,6 +40,7 @@ from hypothesis import strategies as st
 
 from hopper_mjx import cli
 from hopper_mjx.ars import ARS
+from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import (
     INT32_MAX,
     MAX_DEVICES,
@@ -123,7 +124,13 @@ def _plausible_for_hint(hint: Any) -> st.SearchStrategy:
         float: st.floats(0.0, 2.0),
         str: st.sampled_from(["all", "sgd", "adam"]),
     }
-    return st.one_of([by_type[o] for o in options])
+    strategies = [
+        st.tuples(*(_plausible_for_hint(t) for t in typing.get_args(o))).map(lambda v: sorted(v))
+        if typing.get_origin(o) is tuple
+        else by_type[o]
+        for o in options
+    ]
+    return st.one_of(strategies)
 
 
 PLAUSIBLE = {
@@ -608,6 +615,6 @@ def test_largest_accepted_config_traces():
     state = ars.init(cfg.seed)
     new_state, metrics = jax.eval_shape(ars.iteration, state)
     assert new_state.episodes.dtype == np.int32 and metrics["sim_steps"].dtype == np.int32
-    heights = np.full((cfg.eval_episodes,), cfg.env.drop_height, np.float32)
-    lengths = jax.eval_shape(evaluate, ars.policy(state), jax.random.PRNGKey(cfg.seed + 1), heights)
+    conditions = Conditions.nominal(cfg.env.drop_height, cfg.eval_episodes, np)
+    lengths = jax.eval_shape(evaluate, ars.policy(state), jax.random.PRNGKey(cfg.seed + 1), conditions)
     assert lengths.shape == (1,)

@@ -10,6 +10,7 @@ NOTEBOOKS = Path(__file__).resolve().parent.parent / "notebooks"
 SMALL = {
     "01_model.ipynb": "DROP_STEPS = 300",
     "02_train_and_evaluate.ipynb": "ITERATIONS = 2\nEVAL_EPISODES = 2",
+    "03_robustness.ipynb": "SECONDS = 1.0\nEPISODES = 2\nHORIZON_STEPS = 300",
 }
 
 

@@ -11,7 +11,9 @@ Each experiment writes a figure (PNG), a summary table (CSV) and the raw numbers
 - `long`: a few episodes of the whole horizon (10 minutes by default), traced at a reduced rate;
 - `frames` (Fig. 3): rendered frames of one drop, as a strip, a GIF and an MP4 (both at half speed).
 
-`EXPERIMENTS` is the registry the command line reads its choices and defaults from. Every experiment
+Each sweep runs its own controllers (the policy, the LQR, the zero policy where it means something),
+or the ones its `controllers` argument names. `EXPERIMENTS` is the registry the command line reads its
+choices and defaults from. Every experiment
 runs on either engine (`hopper_mjx.evaluate.engine`).
 """
 
@@ -44,7 +46,7 @@ from hopper_mjx.native import NativeEvaluator
 from hopper_mjx.policy import LinearPolicy
 from hopper_mjx.render import render_frames, save_mp4
 
-HEIGHTS_M = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
+HEIGHTS_M = (0.02, 0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
 HOLDS = (1, 2, 3, 4, 5, 8, 10)  # control steps per decision: 1000, 500, 333, 250, 200, 125, 100 Hz
 SCALES = (0.0, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0)
 PUSH_IMPULSES_N_S = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0)
@@ -116,10 +118,11 @@ def heights_experiment(
     episodes: int = 10,
     seed: int = 0,
     heights: Sequence[float] = HEIGHTS_M,
+    controllers: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
     """Episode length against the drop height (paper Fig. 4) for the policy, the LQR and doing nothing."""
     conditions = Conditions.grid(evaluator.env.params.drop_height, len(heights), drop_height=heights)
-    results = _sweep(evaluator, policy, conditions, CONTROLLERS, episodes, seed)
+    results = _sweep(evaluator, policy, conditions, controllers or CONTROLLERS, episodes, seed)
     meta = _meta(evaluator, "heights", episodes, seed)
     table = write_outputs(out, "heights", "height_m", list(heights), results, meta)
     plot_sweep(
@@ -140,11 +143,12 @@ def frequency_experiment(
     episodes: int = 10,
     seed: int = 0,
     holds: Sequence[int] = HOLDS,
+    controllers: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
     """Episode length against the control rate (paper Fig. 5): the policy decides every k-th control
     step of its own rate and holds its target between, k = `holds`; the LQR likewise."""
     conditions = Conditions.grid(evaluator.env.params.drop_height, len(holds), hold=holds)
-    results = _sweep(evaluator, policy, conditions, CONTROLLERS, episodes, seed)
+    results = _sweep(evaluator, policy, conditions, controllers or CONTROLLERS, episodes, seed)
     hz = evaluator.env.params.control_frequency_hz / np.asarray(holds, float)
     meta = {**_meta(evaluator, "frequency", episodes, seed), "holds": list(holds)}
     table = write_outputs(out, "frequency", "control_hz", [round(float(f), 3) for f in hz], results, meta)
@@ -167,11 +171,12 @@ def perturbation_experiment(
     episodes: int = 10,
     seed: int = 0,
     scales: Sequence[float] = SCALES,
+    controllers: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
     """Success against the start perturbation: scale s bounds the start tilt by s * start_tilt_deg and
     the rotation rate by s * start_ang_vel. The zero policy is left out: it falls at the task's start."""
     conditions = Conditions.grid(evaluator.env.params.drop_height, len(scales), perturbation_scale=scales)
-    results = _sweep(evaluator, policy, conditions, ("policy", "lqr"), episodes, seed)
+    results = _sweep(evaluator, policy, conditions, controllers or ("policy", "lqr"), episodes, seed)
     meta = _meta(evaluator, "perturbation", episodes, seed)
     table = write_outputs(out, "perturbation", "scale", list(scales), results, meta)
     p = evaluator.env.params
@@ -195,6 +200,7 @@ def push_experiment(
     episodes: int = 10,
     seed: int = 0,
     impulses: Sequence[float] = PUSH_IMPULSES_N_S,
+    controllers: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
     """Success against a horizontal push on the frame: an impulse (N s) spread over PUSH_DURATION_S,
     at a time uniform in PUSH_TIME_S and in a uniform direction, both drawn per episode from `seed`
@@ -209,7 +215,7 @@ def push_experiment(
         base, np.repeat(impulses, episodes), np.tile(start_s, c), np.tile(angle, c), PUSH_DURATION_S, env.dt
     )
     conditions = jax.tree_util.tree_map(lambda x: x.reshape(c, episodes, *x.shape[1:]), rows)
-    results = _sweep(evaluator, policy, conditions, ("policy", "lqr"), episodes, seed)
+    results = _sweep(evaluator, policy, conditions, controllers or ("policy", "lqr"), episodes, seed)
     meta = {
         **_meta(evaluator, "push", episodes, seed),
         "push_duration_s": PUSH_DURATION_S,
@@ -237,6 +243,7 @@ def parameters_experiment(
     episodes: int = 10,
     seed: int = 0,
     changes: Sequence[tuple[str, float]] = PARAMETER_CHANGES,
+    controllers: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
     """Success with the model's parameters changed, one at a time (`PARAMETER_CHANGES`: "mass"
     scales both links' masses together, the rest name a `Conditions` scale field without its
@@ -247,7 +254,7 @@ def parameters_experiment(
         for field in ("frame_mass_scale", "leg_mass_scale") if name == "mass" else (f"{name}_scale",):
             columns[field][i] = scale
     conditions = Conditions.grid(env.params.drop_height, len(changes), **columns)
-    results = _sweep(evaluator, policy, conditions, ("policy", "lqr"), episodes, seed)
+    results = _sweep(evaluator, policy, conditions, controllers or ("policy", "lqr"), episodes, seed)
     labels = [f"{name} x{scale:g}" for name, scale in changes]
     meta = _meta(evaluator, "parameters", episodes, seed)
     table = write_outputs(out, "parameters", "change", labels, results, meta)
@@ -270,6 +277,7 @@ def sensors_experiment(
     episodes: int = 10,
     seed: int = 0,
     cases: Sequence[tuple[float, float, int]] = SENSOR_CASES,
+    controllers: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
     """Success with sensor noise and latency: each case is (position noise std m, velocity noise std
     m/s, latency in control steps). The policy alone: the LQR reads the true state."""
@@ -278,7 +286,7 @@ def sensors_experiment(
     conditions = Conditions.grid(
         env.params.drop_height, len(cases), position_noise_m=pos, velocity_noise_m_s=vel, latency_steps=lat
     )
-    results = _sweep(evaluator, policy, conditions, ("policy",), episodes, seed)
+    results = _sweep(evaluator, policy, conditions, controllers or ("policy",), episodes, seed)
     control_ms = env.action_repeat * env.dt * 1e3
     labels = [f"{p * 1e3:g} mm, {v:g} m/s, {n * control_ms:g} ms" for p, v, n in cases]
     meta = _meta(evaluator, "sensors", episodes, seed)

@@ -1,0 +1,136 @@
+"""How robust the shipped policies are, on MJX and on native MuJoCo: the README's robustness table.
+
+For each policy file and engine, the experiments of `hopper-mjx evaluate` run into
+`--out/<policy>/<engine>/<experiment>/` (figures, CSV, JSON): drop heights, control rate (target held),
+a push on the frame, model parameters, sensor noise and latency, and the 10-minute stand. The LQR runs
+beside the first policy only (it acts on the true state and does not depend on the policy). Every
+condition sees the same seeds on both engines; success (the whole 20 s horizon, or 10 minutes) comes
+with its 95% Wilson interval. `--out/robustness.md` is then read back from the CSVs, one row per
+condition, so `--engines` with no engine rebuilds it from results already there.
+
+Usage: python experiments/robustness.py [--policies policies/paper.npz policies/robust.npz]
+       [--out results/robustness] [--episodes 100] [--long-episodes 20] [--seed 0]
+       [--engines mjx native] [--experiments heights frequency push parameters sensors long]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+SWEEPS = ("heights", "frequency", "push", "parameters", "sensors")
+COLUMNS = {  # experiment -> its condition column and how a value reads in the table
+    "heights": ("height_m", lambda v: f"drop {float(v):g} m"),
+    "frequency": ("control_hz", lambda v: f"{float(v):g} Hz (held)"),
+    "push": ("impulse_n_s", lambda v: f"push {float(v):g} N s"),
+    "parameters": ("change", str),
+    "sensors": ("noise_pos_vel_latency", lambda v: f"sensors {v}"),
+}
+MAX_HEIGHT_M = 1.5  # the robustness target's range: 0.02 to 1.5 m
+
+
+def _cell(successes: int, n: int) -> str:
+    from hopper_mjx.evaluate import wilson_interval
+
+    low, high = wilson_interval(successes, n)
+    return f"{successes}/{n} [{low:.0%}, {high:.0%}]"
+
+
+def _read(folder: Path, experiment: str) -> dict[str, dict[str, str]]:
+    """{controller: {condition label: cell}} of one experiment's results in `folder`."""
+    cells: dict[str, dict[str, str]] = {}
+    if experiment == "long":
+        if not (folder / "long.csv").exists():
+            return cells
+        with open(folder / "long.csv") as f:
+            stands = list(csv.DictReader(f))
+        up = sum(r["stays_up"] == "True" for r in stands)
+        return {"policy": {"stand 10 minutes": _cell(up, len(stands))}}
+    path = folder / f"{experiment}.csv"
+    if not path.exists():
+        return cells
+    episodes = json.loads((folder / f"{experiment}.json").read_text())["episodes"]
+    column, label = COLUMNS[experiment]
+    with open(path) as f:
+        for row in csv.DictReader(f):
+            if experiment == "heights" and float(row[column]) > MAX_HEIGHT_M + 1e-9:
+                continue
+            up = round(float(row["success"]) * episodes)
+            cells.setdefault(row["controller"], {})[label(row[column])] = _cell(up, episodes)
+    return cells
+
+
+def write_table(out: Path, policies: list[str], engines: tuple[str, ...]) -> str:
+    """The markdown table of every result under `out`, columns policy x engine then the LQR's."""
+    columns: dict[str, dict[str, str]] = {}
+    for i, name in enumerate(policies):
+        for engine in engines:
+            for experiment in (*SWEEPS, "long"):
+                found = _read(out / name / engine / experiment, experiment)
+                columns.setdefault(f"{name} ({engine})", {}).update(found.get("policy", {}))
+                if i == 0:
+                    columns.setdefault(f"LQR ({engine})", {}).update(found.get("lqr", {}))
+    rows = list(dict.fromkeys(label for column in columns.values() for label in column))
+    names = [c for c in columns if columns[c]]
+    lines = ["| condition | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    for label in rows:
+        lines.append(f"| {label} | " + " | ".join(columns[c].get(label, "-") for c in names) + " |")
+    table = "\n".join(lines) + "\n"
+    (out / "robustness.md").write_text(table)
+    return table
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--policies", nargs="+", default=["policies/paper.npz", "policies/robust.npz"])
+    parser.add_argument("--out", default="results/robustness")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--long-episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--engines", nargs="*", choices=("mjx", "native"), default=("mjx", "native"))
+    parser.add_argument("--experiments", nargs="+", choices=(*SWEEPS, "long"), default=(*SWEEPS, "long"))
+    args = parser.parse_args()
+
+    import jax
+
+    from hopper_mjx.distributed import available_cores
+
+    jax.config.update("jax_num_cpu_devices", available_cores())
+    from hopper_mjx import evaluate as ev
+    from hopper_mjx.config import from_dict
+    from hopper_mjx.policy import load_policy
+
+    out = Path(args.out)
+    names = [Path(p).stem for p in args.policies]
+    for i, (path, name) in enumerate(zip(args.policies, names, strict=True)):
+        policy, raw = load_policy(path)
+        params = from_dict(raw).env
+        for engine in args.engines:
+            for experiment in args.experiments:
+                folder = out / name / engine / experiment
+                t0 = time.perf_counter()
+                if experiment == "long":
+                    long = dataclasses.replace(params, horizon_steps=ev.LONG_HORIZON_STEPS)
+                    evaluator = ev.build_evaluator(long, engine)
+                    ev.run_experiment("long", evaluator, policy, folder, args.long_episodes, args.seed)
+                else:
+                    controllers = ("policy", "lqr") if i == 0 and experiment != "sensors" else ("policy",)
+                    run = ev.EXPERIMENTS[experiment].run
+                    run(
+                        ev.build_evaluator(params, engine),
+                        policy,
+                        folder,
+                        args.episodes,
+                        args.seed,
+                        controllers=controllers,
+                    )
+                print(f"{name} {engine} {experiment}: {time.perf_counter() - t0:.0f} s", flush=True)
+    print(write_table(out, names, ("mjx", "native")))
+
+
+if __name__ == "__main__":
+    main()

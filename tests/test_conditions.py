@@ -1,0 +1,187 @@
+"""Per-episode conditions: drawn per rollout, applied by the environment, the same on both engines.
+
+One batch of six rows from one seed and one fixed action sequence, on an environment that reads masses
+per row (one compile): nominal, both masses x0.8, x1.2, a push, a latency, sensor noise. Rows that
+differ only in what the policy reads (latency, noise) must move exactly as the nominal row does, since
+the actions are fixed; the pushed row exactly until its push starts.
+"""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from hopper_mjx import cli
+from hopper_mjx import evaluate as ev
+from hopper_mjx.ars import ARS
+from hopper_mjx.conditions import MAX_LATENCY_STEPS, ConditionRanges, Conditions, native_model, push
+from hopper_mjx.config import ARSConfig, ConfigError, TrainConfig, from_dict, to_dict
+from hopper_mjx.env import EnvParams, HopperEnv, load_model
+from hopper_mjx.policy import LinearPolicy
+from hopper_mjx.rollout import device_mesh
+
+STEPS = 600  # a 5 cm drop lands at about 0.1 s; the push starts at 0.3 s
+PUSH_START_STEP = 300
+LATENCY = 3
+NOISE = (0.001, 0.01)  # m, m/s
+
+
+@pytest.fixture(scope="module")
+def batch_run():
+    """(conditions, per-step qpos, sensed obs and true obs) of the six rows."""
+    env = HopperEnv(EnvParams(drop_height=0.05, start_tilt_deg=0.0, start_ang_vel=0.0), vary_masses=True)
+    base = Conditions.grid(
+        0.05, 6, frame_mass_scale=[1, 0.8, 1.2, 1, 1, 1], leg_mass_scale=[1, 0.8, 1.2, 1, 1, 1]
+    )
+    pushed = push(
+        base, np.array([0, 0, 0, 2.0, 0, 0]), np.full(6, PUSH_START_STEP * env.dt), np.zeros(6), 0.1, env.dt
+    )
+    conditions = pushed.replace(
+        latency_steps=np.array([0, 0, 0, 0, LATENCY, 0], np.int32),
+        position_noise_m=np.array([0, 0, 0, 0, 0, NOISE[0]], np.float32),
+        velocity_noise_m_s=np.array([0, 0, 0, 0, 0, NOISE[1]], np.float32),
+    )
+    t = np.arange(STEPS) * env.dt
+    actions = jnp.asarray(0.005 * np.sin(2 * np.pi * np.outer(t, np.linspace(2.0, 5.0, 8))), jnp.float32)
+
+    @jax.jit
+    def run(c):
+        rngs = jnp.stack([jax.random.PRNGKey(0)] * 6)
+        state = jax.vmap(env.reset)(rngs, c)
+
+        def body(s, a):
+            s = jax.vmap(lambda si: env.step(si, a))(s)
+            return s, (s.data.qpos, s.obs, s.history[:, 0])
+
+        return jax.lax.scan(body, state, actions)[1]
+
+    qpos, obs, true_obs = jax.device_get(run(conditions))
+    return env, conditions, np.asarray(qpos), np.asarray(obs), np.asarray(true_obs)
+
+
+def test_two_masses_give_two_different_landings(batch_run) -> None:
+    """Heavier links sink the foot deeper into the floor and compress the cables more: the lowest
+    centre height after touchdown is ordered by mass, a fraction of a millimetre apart or more."""
+    env, _, qpos, _, _ = batch_run
+    frame_z = qpos[:, :, env.frame_qadr + 2]  # (step, row)
+    lowest = frame_z[:PUSH_START_STEP].min(axis=0)
+    assert lowest[1] > lowest[0] > lowest[2], lowest[:3]
+    assert min(lowest[1] - lowest[0], lowest[0] - lowest[2]) > 2e-4
+
+
+def test_a_pushed_row_is_the_nominal_one_exactly_until_the_push(batch_run) -> None:
+    env, _, qpos, _, _ = batch_run
+    before = slice(0, PUSH_START_STEP)
+    np.testing.assert_array_equal(qpos[before, 3], qpos[before, 0])
+    after = np.abs(qpos[PUSH_START_STEP + 1 :, 3] - qpos[PUSH_START_STEP + 1 :, 0]).max(axis=1)
+    assert after[0] > 0 and after[98] > 1e-3  # moved apart from the first pushed step, by mm by its end
+    # 2 N s on 37.7 kg: the centre of mass drifts along +x (angle 0) at about 5 cm/s after the push.
+    x = qpos[:, 3, env.frame_qadr] - qpos[:, 0, env.frame_qadr]
+    assert x[-1] > 0.2 * 2.0 / 37.7 * 0.2
+
+
+def test_latency_and_noise_change_what_the_policy_reads_and_nothing_else(batch_run) -> None:
+    _, _, qpos, obs, true_obs = batch_run
+    for row in (4, 5):
+        np.testing.assert_array_equal(qpos[:, row], qpos[:, 0])  # fixed actions: the same motion
+    np.testing.assert_array_equal(true_obs[:, 4], obs[:, 0])
+    np.testing.assert_array_equal(obs[LATENCY:, 4], obs[:-LATENCY, 0])  # three control steps old
+    noise = obs[:, 5] - obs[:, 0]
+    assert np.std(noise[:, :26]) == pytest.approx(NOISE[0], rel=0.05)
+    assert np.std(noise[:, 26:]) == pytest.approx(NOISE[1], rel=0.05)
+    assert abs(np.mean(noise[:, 26:])) < 1e-3
+
+
+def test_mass_scales_match_mujocos_own_constants() -> None:
+    """The inverse weights a mass scale divides are what `mj_setConst` computes for the scaled model."""
+    model = load_model()
+    c = Conditions.nominal(1.0, None, np).replace(
+        frame_mass_scale=np.float32(0.8), leg_mass_scale=np.float32(1.25)
+    )
+    scaled = native_model(model, c)
+    reference = native_model(model, c)
+    mujoco.mj_setConst(reference, mujoco.MjData(reference))
+    for name in ("body_invweight0", "dof_invweight0", "body_subtreemass"):
+        np.testing.assert_allclose(getattr(scaled, name), getattr(reference, name), rtol=1e-6)
+    np.testing.assert_allclose(scaled.body_mass[1:], model.body_mass[1:] * [0.8, 1.25], rtol=1e-6)
+
+
+def test_ars_draws_conditions_per_direction_within_the_ranges() -> None:
+    """Each direction's + and - rollout share their conditions; the directions' differ, inside the
+    ranges; the task's own ranges give the nominal conditions exactly."""
+    env = HopperEnv(EnvParams(horizon_steps=100))
+    ranges = ConditionRanges(
+        drop_height_m=(0.1, 1.5),
+        hold=(1, 4),
+        push_probability=0.5,
+        push_impulse_n_s=(1.0, 3.0),
+        stiffness_scale=(0.8, 1.2),
+        latency_steps=(0, 2),
+    )
+    ars = ARS(env, ARSConfig(num_directions=64, top_directions=8), device_mesh(1), ranges)
+    conditions = jax.device_get(jax.jit(ars.perturbations)(ars.init(0))[4])
+    first, second = (
+        jax.tree_util.tree_map(lambda x: x[:64], conditions),
+        jax.tree_util.tree_map(lambda x: x[64:], conditions),
+    )
+    jax.tree_util.tree_map(np.testing.assert_array_equal, first, second)
+    assert 0.1 <= first.drop_height.min() < 0.4 and 1.2 < first.drop_height.max() <= 1.5
+    assert set(first.hold.tolist()) == {1, 2, 3, 4} and set(first.latency_steps.tolist()) == {0, 1, 2}
+    impulse = np.linalg.norm(first.push_force[:, :2], axis=1) * 0.1  # N over 0.1 s
+    pushed = impulse > 0
+    assert (
+        16 < pushed.sum() < 48 and impulse[pushed].min() >= 1.0 - 1e-5 and impulse[pushed].max() <= 3.0 + 1e-5
+    )
+    nominal = ARS(env, ARSConfig(num_directions=4, top_directions=4), device_mesh(1))
+    drawn = jax.device_get(jax.jit(nominal.perturbations)(nominal.init(0))[4])
+    jax.tree_util.tree_map(np.testing.assert_array_equal, drawn, Conditions.nominal(1.0, 8, np))
+
+
+def test_both_engines_agree_under_changed_conditions() -> None:
+    """The LQR on MJX and on native MuJoCo under a push, heavier links, weaker cables and slower
+    motors (each its own condition): the same episode lengths to within a step, and they differ."""
+    params = EnvParams(horizon_steps=1500)
+    mjx_ev, native_ev = ev.build_evaluator(params, "mjx"), ev.build_evaluator(params, "native")
+    conditions = Conditions.grid(
+        params.drop_height,
+        4,
+        frame_mass_scale=[1, 1.3, 1, 1],
+        leg_mass_scale=[1, 1.3, 1, 1],
+        stiffness_scale=[1, 1, 0.6, 1],
+        motor_speed_scale=[1, 1, 1, 0.4],
+    )
+    conditions = push(conditions, np.array([12.0, 0, 0, 0]), np.full(4, 0.6), np.full(4, 0.5), 0.1, 1e-3)
+    policy = LinearPolicy.zero()
+    a = mjx_ev.lengths_s(policy, "lqr", conditions, 3, seed=0)
+    b = native_ev.lengths_s(policy, "lqr", conditions, 3, seed=0)
+    np.testing.assert_allclose(a, b, atol=2e-3)
+    assert len(np.unique(a)) >= 3
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [
+        ("hold", [0, 2]),
+        ("push_probability", 1.5),
+        ("latency_steps", [0, MAX_LATENCY_STEPS + 1]),
+        ("stiffness_scale", [1.2, 0.8]),
+        ("drop_height_m", [0.5]),
+        ("friction_scale", "1.0"),
+        ("sensor_noise", 0.1),
+    ],
+)
+def test_bad_condition_ranges_name_the_key(key: str, value, tmp_path, capsys) -> None:
+    raw = to_dict(TrainConfig())
+    raw["conditions"][key] = value
+    with pytest.raises(ConfigError, match=f"^conditions.{key}"):
+        from_dict(raw)
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(raw))
+    assert cli.main(["train", "--config", str(path), "--out", str(tmp_path / "run")]) == 2
+    assert f"conditions.{key}" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
