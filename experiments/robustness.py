@@ -97,7 +97,10 @@ def main() -> None:
 
     import jax
 
+    from hopper_mjx import cli
     from hopper_mjx.distributed import available_cores
+
+    cli.prepare_jax()  # the command's compilation cache and quiet collectives
 
     jax.config.update("jax_num_cpu_devices", available_cores())
     from hopper_mjx import evaluate as ev

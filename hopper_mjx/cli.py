@@ -48,7 +48,7 @@ def compilation_cache_dir() -> Path | None:
     return Path(base) / "hopper-mjx" / "xla"
 
 
-def _prepare_jax() -> None:
+def prepare_jax() -> None:
     """Before JAX starts: JAX's persistent compilation cache, so that a second run of the same shapes
     skips XLA's compile (tens of seconds for an ARS iteration), and no stuck-collective warnings."""
     flags = os.environ.get("XLA_FLAGS", "")
@@ -396,7 +396,7 @@ def _resume_hint(args: argparse.Namespace) -> str:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _show_warnings()
-    _prepare_jax()
+    prepare_jax()
     try:
         args.func(args)
     except config_lib.ConfigError as err:

@@ -195,9 +195,10 @@ class ConditionRanges:
 
     Every field but the push's probability and duration is a [low, high] range drawn uniformly
     (`hold` and `latency_steps` as whole numbers, both ends included); the default is the task as
-    written. `drop_height_m` None keeps the env's `drop_height`. `ramp_iterations` > 0 widens the
-    draws linearly from the task's own conditions at iteration 0 to the full ranges at that
-    iteration (a curriculum; `sample`'s `fraction`); evaluations always draw from the full ranges.
+    written. `drop_height_m` None keeps the env's `drop_height`. A ramp (a curriculum; `sample`'s
+    `fraction`) trains on the task's own conditions until `ramp_start_iteration`, then widens the
+    draws linearly to the full ranges over `ramp_iterations`; evaluations always draw from the
+    full ranges.
     A rollout is pushed with probability
     `push_probability`, once, with an impulse uniform in `push_impulse_n_s` (N s) spread evenly over
     `push_duration_s`, starting at a time uniform in `push_time_s`, in a uniformly drawn horizontal
@@ -220,6 +221,7 @@ class ConditionRanges:
     position_noise_m: tuple[float, float] = (0.0, 0.0)
     velocity_noise_m_s: tuple[float, float] = (0.0, 0.0)
     latency_steps: tuple[int, int] = (0, 0)
+    ramp_start_iteration: int = 0
     ramp_iterations: int = 0
 
     def validate(self) -> None:
@@ -238,14 +240,16 @@ class ConditionRanges:
         _range("position_noise_m", self.position_noise_m, 0.0, 1.0)
         _range("velocity_noise_m_s", self.velocity_noise_m_s, 0.0, 10.0)
         _range("latency_steps", self.latency_steps, 0, MAX_LATENCY_STEPS)
-        if not 0 <= self.ramp_iterations <= 1_000_000:
-            raise ValueError(f"ramp_iterations: {self.ramp_iterations!r} must be in [0, 1000000]")
+        for name in ("ramp_start_iteration", "ramp_iterations"):
+            if not 0 <= getattr(self, name) <= 1_000_000:
+                raise ValueError(f"{name}: {getattr(self, name)!r} must be in [0, 1000000]")
 
     def fraction(self, iteration: jax.Array) -> jax.Array:
-        """How far training's draws reach into the ranges at `iteration`: 1 without a ramp."""
-        if self.ramp_iterations == 0:
+        """How far training's draws reach into the ranges at `iteration`: 0 (the task's own
+        conditions) before `ramp_start_iteration`, then linearly up to 1 over `ramp_iterations`."""
+        if self.ramp_start_iteration == 0 and self.ramp_iterations == 0:
             return jnp.ones(())
-        return jnp.clip(iteration / self.ramp_iterations, 0.0, 1.0)
+        return jnp.clip((iteration - self.ramp_start_iteration) / max(self.ramp_iterations, 1), 0.0, 1.0)
 
     @property
     def varies_masses(self) -> bool:
@@ -270,14 +274,14 @@ class ConditionRanges:
         impulse = jnp.where(pushed, uniform(self.push_impulse_n_s), 0.0)
         angle = jax.random.uniform(next(keys), (n,), maxval=2 * jnp.pi)
         duration = max(1, round(self.push_duration_s / dt))
-        start = jnp.round(uniform(self.push_time_s) / dt).astype(jnp.int32)
+        start = jnp.where(pushed, jnp.round(uniform(self.push_time_s) / dt).astype(jnp.int32), 0)
         force = impulse / (duration * dt)
         drawn = Conditions(
             drop_height=uniform(heights),
             perturbation_scale=uniform(self.perturbation_scale),
             hold=integers(self.hold),
             push_start_step=start,
-            push_end_step=start + duration,
+            push_end_step=jnp.where(pushed, start + duration, 0),
             push_force=jnp.stack([force * jnp.cos(angle), force * jnp.sin(angle), jnp.zeros(n)], axis=1),
             **{name: uniform(getattr(self, name)) for name in SCALE_FIELDS},
             position_noise_m=uniform(self.position_noise_m),

@@ -224,7 +224,7 @@ def _check_type(path: str, value: Any, hint: Any) -> Any:
     for option in options:
         if option is type(None) and value is None:
             return None
-        if typing.get_origin(option) is tuple and isinstance(value, list):
+        if typing.get_origin(option) is tuple and isinstance(value, list | tuple):
             items = typing.get_args(option)
             if len(value) != len(items):
                 raise ConfigError(f"{path}: expected a list of {len(items)} numbers, got {show(value)}")

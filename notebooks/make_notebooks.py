@@ -212,13 +212,13 @@ foot_radius = env.mj_model.geom("n4").size[0]
 leg_vz = env.mj_model.joint("leg").dofadr[0] + 2  # the leg's vertical velocity in qvel
 
 
+@jax.jit
 def trace(policy):
     def body(s, _):
         s = env.step(s, policy(s.obs))
         return s, (s.data.qpos, s.data.qvel, s.data.act, -s.data.actuator_force, s.done)
 
-    run = jax.jit(lambda s: jax.lax.scan(body, s, None, steps))
-    return jax.device_get(run(env.reset(jax.random.PRNGKey(0)))[1])
+    return jax.lax.scan(body, env.reset(jax.random.PRNGKey(0)), None, steps)[1]
 
 
 def foot_gap(qpos):
@@ -239,7 +239,7 @@ def phases(qvel, gap):
 t = np.arange(1, steps + 1) * env.dt
 fig, axes = plt.subplots(4, 2, figsize=(12, 10), sharex=True)
 for col, (name, (policy, _)) in enumerate(policies.items()):
-    qpos, qvel, act, tension, done = trace(policy)
+    qpos, qvel, act, tension, done = jax.device_get(trace(policy))
     alive = ~done
     leg_tilt = np.degrees([env.angles(q, np)[0] for q in qpos])
     touch, bottom, top = phases(qvel, foot_gap(qpos))

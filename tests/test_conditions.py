@@ -8,6 +8,7 @@ the actions are fixed; the pushed row exactly until its push starts.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import jax
@@ -33,7 +34,7 @@ NOISE = (0.001, 0.01)  # m, m/s
 
 @pytest.fixture(scope="module")
 def batch_run():
-    """(conditions, per-step qpos, sensed obs and true obs) of the six rows."""
+    """(env, conditions, per-step qpos, and while the nominal row is upright: sensed and true obs)."""
     env = HopperEnv(EnvParams(drop_height=0.05, start_tilt_deg=0.0, start_ang_vel=0.0), vary_masses=True)
     base = Conditions.grid(
         0.05, 6, frame_mass_scale=[1, 0.8, 1.2, 1, 1, 1], leg_mass_scale=[1, 0.8, 1.2, 1, 1, 1]
@@ -56,12 +57,15 @@ def batch_run():
 
         def body(s, a):
             s = jax.vmap(lambda si: env.step(si, a))(s)
-            return s, (s.data.qpos, s.obs, s.history[:, 0])
+            return s, (s.data.qpos, s.obs, s.history[:, 0], s.done)
 
         return jax.lax.scan(body, state, actions)[1]
 
-    qpos, obs, true_obs = jax.device_get(run(conditions))
-    return env, conditions, np.asarray(qpos), np.asarray(obs), np.asarray(true_obs)
+    qpos, obs, true_obs, done = jax.device_get(run(conditions))
+    # The fixed actions tip the robot over at about 0.44 s; compare only while the nominal row stands.
+    alive = int(np.argmax(done[:, 0])) if done[:, 0].any() else STEPS
+    assert alive > PUSH_START_STEP + 100
+    return env, conditions, np.asarray(qpos), np.asarray(obs)[:alive], np.asarray(true_obs)[:alive]
 
 
 def test_two_masses_give_two_different_landings(batch_run) -> None:
@@ -80,9 +84,10 @@ def test_a_pushed_row_is_the_nominal_one_exactly_until_the_push(batch_run) -> No
     np.testing.assert_array_equal(qpos[before, 3], qpos[before, 0])
     after = np.abs(qpos[PUSH_START_STEP + 1 :, 3] - qpos[PUSH_START_STEP + 1 :, 0]).max(axis=1)
     assert after[0] > 0 and after[98] > 1e-3  # moved apart from the first pushed step, by mm by its end
-    # 2 N s on 37.7 kg: the centre of mass drifts along +x (angle 0) at about 5 cm/s after the push.
-    x = qpos[:, 3, env.frame_qadr] - qpos[:, 0, env.frame_qadr]
-    assert x[-1] > 0.2 * 2.0 / 37.7 * 0.2
+    # 20 N along +x (angle 0) for 0.1 s moves 25-38 kg by 2.6-4 mm (less what the foot's friction
+    # and the cables take up): the frame has moved along +x, by a millimetre or more.
+    x = qpos[PUSH_START_STEP + 100, 3, env.frame_qadr] - qpos[PUSH_START_STEP + 100, 0, env.frame_qadr]
+    assert x > 1e-3
 
 
 def test_latency_and_noise_change_what_the_policy_reads_and_nothing_else(batch_run) -> None:
@@ -140,6 +145,20 @@ def test_ars_draws_conditions_per_direction_within_the_ranges() -> None:
     nominal = ARS(env, ARSConfig(num_directions=4, top_directions=4), device_mesh(1))
     drawn = jax.device_get(jax.jit(nominal.perturbations)(nominal.init(0))[4])
     jax.tree_util.tree_map(np.testing.assert_array_equal, drawn, Conditions.nominal(1.0, 8, np))
+    # A ramp starts at the task's own conditions (the push's time is drawn, its force is zero).
+    ramped = ARS(
+        env,
+        ARSConfig(num_directions=4, top_directions=4),
+        device_mesh(1),
+        dataclasses.replace(ranges, ramp_iterations=10),
+    )
+    first = jax.device_get(jax.jit(ramped.perturbations)(ramped.init(0))[4])
+    first = first.replace(push_start_step=np.zeros(8, np.int32), push_end_step=np.zeros(8, np.int32))
+    jax.tree_util.tree_map(np.testing.assert_array_equal, first, Conditions.nominal(1.0, 8, np))
+    half = jax.device_get(ranges.sample(jax.random.PRNGKey(1), 64, 1.0, 1e-3, 0.5))
+    full = jax.device_get(ranges.sample(jax.random.PRNGKey(1), 64, 1.0, 1e-3, 1.0))
+    np.testing.assert_allclose(half.drop_height - 1.0, 0.5 * (full.drop_height - 1.0), atol=1e-6)
+    np.testing.assert_array_equal(half.hold, np.round(1 + 0.5 * (full.hold - 1)))
 
 
 def test_both_engines_agree_under_changed_conditions() -> None:
