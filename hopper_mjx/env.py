@@ -413,6 +413,8 @@ class HopperEnv(HopperTask):
         data = self._data0.replace(qpos=qpos, qvel=qvel, act=self._act0, ctrl=jnp.zeros_like(self._act0))
         history = jnp.broadcast_to(self.observe(data), (MAX_LATENCY_STEPS + 1, OBS_SIZE))
         noise_rng, k_noise = jax.random.split(jax.random.fold_in(rng, 1))
+        if jax.dtypes.issubdtype(noise_rng.dtype, jax.dtypes.prng_key):  # a typed key: keep its raw bits,
+            noise_rng = jax.random.key_data(noise_rng)  # so that a State stays a tree of plain arrays
         zero = jnp.zeros((), jnp.float32)
         return State(
             data=data,

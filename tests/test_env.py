@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 
@@ -320,11 +321,14 @@ def test_node_velocities_are_position_differences(env: HopperEnv, drop_run: Run)
 
 
 def test_reset_without_perturbation_is_exactly_symmetric(small_env_fns: tuple[Callable, Callable]) -> None:
-    """With start_tilt_deg = 0 and start_ang_vel = 0 the start is the same for every rng, bit for bit:
-    upright, at rest, at the drop height, mirror-symmetric (n0 = -n2, n1 = -n3 about the frame's centre)."""
+    """With start_tilt_deg = 0 and start_ang_vel = 0 the start is the same for every rng, bit for bit (all
+    but the sensor-noise stream, seeded by design): upright, at rest, at the drop height,
+    mirror-symmetric (n0 = -n2, n1 = -n3 about the frame's centre)."""
     assert SMALL_PARAMS.start_tilt_deg == 0 and SMALL_PARAMS.start_ang_vel == 0
     reset, _ = small_env_fns
     a, b = reset(jax.random.key(1)), reset(jax.random.key(2))
+    assert not np.array_equal(a.rng, b.rng)
+    a = dataclasses.replace(a, rng=b.rng)
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     qpos = np.asarray(a.data.qpos)
