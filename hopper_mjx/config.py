@@ -228,9 +228,7 @@ def _check_type(path: str, value: Any, hint: Any) -> Any:
             items = typing.get_args(option)
             if len(value) != len(items):
                 raise ConfigError(f"{path}: expected a list of {len(items)} numbers, got {show(value)}")
-            return tuple(
-                _check_type(f"{path}[{i}]", v, t) for i, (v, t) in enumerate(zip(value, items, strict=True))
-            )
+            return tuple(_check_type(path, v, t) for v, t in zip(value, items, strict=True))
         if option is bool and isinstance(value, bool):
             return value
         if option is int and isinstance(value, int) and not isinstance(value, bool):
@@ -345,4 +343,5 @@ def same_experiment(a: TrainConfig, b: TrainConfig) -> bool:
 
 
 def to_dict(cfg: TrainConfig) -> dict[str, Any]:
-    return dataclasses.asdict(cfg)
+    """The config as its JSON document holds it (ranges as lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
