@@ -111,6 +111,31 @@ def _meta(evaluator: AnyEvaluator, experiment: str, episodes: int, seed: int) ->
     }
 
 
+def _report(
+    evaluator: AnyEvaluator,
+    out: Path,
+    name: str,
+    column: str,
+    values: Sequence[Any],
+    results: dict[str, np.ndarray],
+    episodes: int,
+    seed: int,
+    xlabel: str,
+    what: str,
+    x: Sequence[float] | None = None,
+    ticks: Sequence[str] | None = None,
+    extra: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """A sweep's `name`.csv / .json (`extra` added to its meta) and `name`.png, with the conditions
+    at `x` on the figure, or evenly spaced and labelled `ticks`; returns the CSV's rows."""
+    meta = {**_meta(evaluator, name, episodes, seed), **(extra or {})}
+    table = write_outputs(out, name, column, list(values), results, meta)
+    where = np.arange(len(values)) if x is None else np.asarray(x, float)
+    title = f"{what} ({episodes} seeded episodes each)"
+    plot_sweep(out / f"{name}.png", where, results, evaluator.horizon_s, xlabel, title, ticks=ticks)
+    return table
+
+
 def heights_experiment(
     evaluator: AnyEvaluator,
     policy: LinearPolicy,
@@ -123,17 +148,19 @@ def heights_experiment(
     """Episode length against the drop height (paper Fig. 4) for the policy, the LQR and doing nothing."""
     conditions = Conditions.grid(evaluator.env.params.drop_height, len(heights), drop_height=heights)
     results = _sweep(evaluator, policy, conditions, controllers or CONTROLLERS, episodes, seed)
-    meta = _meta(evaluator, "heights", episodes, seed)
-    table = write_outputs(out, "heights", "height_m", list(heights), results, meta)
-    plot_sweep(
-        out / "heights.png",
-        np.asarray(heights),
+    return _report(
+        evaluator,
+        out,
+        "heights",
+        "height_m",
+        heights,
         results,
-        evaluator.horizon_s,
+        episodes,
+        seed,
         "drop height (m)",
-        f"episode length against drop height ({episodes} seeded episodes each)",
+        "episode length against drop height",
+        x=heights,
     )
-    return table
 
 
 def frequency_experiment(
@@ -150,18 +177,20 @@ def frequency_experiment(
     conditions = Conditions.grid(evaluator.env.params.drop_height, len(holds), hold=holds)
     results = _sweep(evaluator, policy, conditions, controllers or CONTROLLERS, episodes, seed)
     hz = evaluator.env.params.control_frequency_hz / np.asarray(holds, float)
-    meta = {**_meta(evaluator, "frequency", episodes, seed), "holds": list(holds)}
-    table = write_outputs(out, "frequency", "control_hz", [round(float(f), 3) for f in hz], results, meta)
-    plot_sweep(
-        out / "frequency.png",
-        np.arange(len(holds)),
+    return _report(
+        evaluator,
+        out,
+        "frequency",
+        "control_hz",
+        [round(float(f), 3) for f in hz],
         results,
-        evaluator.horizon_s,
+        episodes,
+        seed,
         "control frequency (Hz)",
-        f"episode length against control rate ({episodes} seeded episodes each)",
+        "episode length against control rate",
         ticks=[f"{f:.0f}" for f in hz],
+        extra={"holds": list(holds)},
     )
-    return table
 
 
 def perturbation_experiment(
@@ -177,20 +206,22 @@ def perturbation_experiment(
     the rotation rate by s * start_ang_vel. The zero policy is left out: it falls at the task's start."""
     conditions = Conditions.grid(evaluator.env.params.drop_height, len(scales), perturbation_scale=scales)
     results = _sweep(evaluator, policy, conditions, controllers or ("policy", "lqr"), episodes, seed)
-    meta = _meta(evaluator, "perturbation", episodes, seed)
-    table = write_outputs(out, "perturbation", "scale", list(scales), results, meta)
     p = evaluator.env.params
-    plot_sweep(
-        out / "perturbation.png",
-        np.arange(len(scales)),
+    tilt, rate = p.start_tilt_deg, p.start_ang_vel
+    xlabel = f"perturbation scale s: tilt up to s x {tilt:g} deg, rate up to s x {rate:g} rad/s"
+    return _report(
+        evaluator,
+        out,
+        "perturbation",
+        "scale",
+        scales,
         results,
-        evaluator.horizon_s,
-        f"perturbation scale s: tilt up to s x {p.start_tilt_deg:g} deg, rate up to s x "
-        f"{p.start_ang_vel:g} rad/s",
-        f"success against start perturbation ({episodes} seeded episodes each)",
+        episodes,
+        seed,
+        xlabel,
+        "success against start perturbation",
         ticks=[f"{s:g}" for s in scales],
     )
-    return table
 
 
 def push_experiment(
@@ -216,24 +247,30 @@ def push_experiment(
     )
     conditions = jax.tree_util.tree_map(lambda x: x.reshape(c, episodes, *x.shape[1:]), rows)
     results = _sweep(evaluator, policy, conditions, controllers or ("policy", "lqr"), episodes, seed)
-    meta = {
-        **_meta(evaluator, "push", episodes, seed),
+    extra = {
         "push_duration_s": PUSH_DURATION_S,
         "push_time_s": list(PUSH_TIME_S),
         "push_start_s": start_s.tolist(),
         "push_angle_rad": angle.tolist(),
     }
-    table = write_outputs(out, "push", "impulse_n_s", list(impulses), results, meta)
-    plot_sweep(
-        out / "push.png",
-        np.asarray(impulses, float),
-        results,
-        evaluator.horizon_s,
+    xlabel = (
         f"horizontal impulse on the frame (N s, over {PUSH_DURATION_S:g} s, at {PUSH_TIME_S[0]:g}-"
-        f"{PUSH_TIME_S[1]:g} s)",
-        f"success against a push ({episodes} seeded episodes each)",
+        f"{PUSH_TIME_S[1]:g} s)"
     )
-    return table
+    return _report(
+        evaluator,
+        out,
+        "push",
+        "impulse_n_s",
+        impulses,
+        results,
+        episodes,
+        seed,
+        xlabel,
+        "success against a push",
+        x=impulses,
+        extra=extra,
+    )
 
 
 def parameters_experiment(
@@ -256,18 +293,19 @@ def parameters_experiment(
     conditions = Conditions.grid(env.params.drop_height, len(changes), **columns)
     results = _sweep(evaluator, policy, conditions, controllers or ("policy", "lqr"), episodes, seed)
     labels = [f"{name} x{scale:g}" for name, scale in changes]
-    meta = _meta(evaluator, "parameters", episodes, seed)
-    table = write_outputs(out, "parameters", "change", labels, results, meta)
-    plot_sweep(
-        out / "parameters.png",
-        np.arange(len(changes)),
+    return _report(
+        evaluator,
+        out,
+        "parameters",
+        "change",
+        labels,
         results,
-        evaluator.horizon_s,
+        episodes,
+        seed,
         "parameter change (the LQR is designed for the nominal model)",
-        f"success against model parameters ({episodes} seeded episodes each)",
+        "success against model parameters",
         ticks=labels,
     )
-    return table
 
 
 def sensors_experiment(
@@ -289,18 +327,19 @@ def sensors_experiment(
     results = _sweep(evaluator, policy, conditions, controllers or ("policy",), episodes, seed)
     control_ms = env.action_repeat * env.dt * 1e3
     labels = [f"{p * 1e3:g} mm, {v:g} m/s, {n * control_ms:g} ms" for p, v, n in cases]
-    meta = _meta(evaluator, "sensors", episodes, seed)
-    table = write_outputs(out, "sensors", "noise_pos_vel_latency", labels, results, meta)
-    plot_sweep(
-        out / "sensors.png",
-        np.arange(len(cases)),
+    return _report(
+        evaluator,
+        out,
+        "sensors",
+        "noise_pos_vel_latency",
+        labels,
         results,
-        evaluator.horizon_s,
+        episodes,
+        seed,
         "sensor noise std (positions, velocities) and latency",
-        f"success against sensor noise and latency ({episodes} seeded episodes each)",
+        "success against sensor noise and latency",
         ticks=labels,
     )
-    return table
 
 
 def long_experiment(
