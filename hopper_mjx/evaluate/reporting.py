@@ -106,7 +106,8 @@ def plot_sweep(
     bottom.set_ylabel("reach the horizon")
     bottom.set_xlabel(xlabel)
     if ticks is not None:
-        bottom.set_xticks(x, ticks)
+        long = max(len(t) for t in ticks) > 6  # labels like "stiffness x0.8" would overlap
+        bottom.set_xticks(x, ticks, rotation=25 if long else 0, ha="right" if long else "center")
     for ax in (top, bottom):
         ax.grid(alpha=0.3)
     fig.tight_layout()
