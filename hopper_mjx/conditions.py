@@ -43,10 +43,6 @@ SCALE_FIELDS = (
     "friction_scale",
     "motor_speed_scale",
 )
-MASS_FIELDS = ("body_mass", "body_inertia", "body_invweight0", "dof_invweight0", "body_subtreemass")
-"""The model arrays a mass scale changes. Batching them per row costs about a quarter more per MJX
-step (measured: 0.146 s against 0.118 s for 100 steps of 64 rows), so an environment built without
-`vary_masses` leaves them as compiled constants; the other scales cost nothing measurable."""
 
 
 @jax.tree_util.register_dataclass
@@ -138,7 +134,7 @@ def _subtree_masses(mass: Any, parents: np.ndarray, xp: Any) -> Any:
     return xp.stack(subtree)
 
 
-def scaled_fields(model: mujoco.MjModel, c: Conditions, xp: Any = jnp, masses: bool = True) -> dict[str, Any]:
+def scaled_fields(model: mujoco.MjModel, c: Conditions, xp: Any = jnp) -> dict[str, Any]:
     """The model arrays that one episode's parameter scales change, from the native model's values:
     written once for jax.numpy (MJX, per row under `vmap`) and numpy (the native engine)."""
     cast = (lambda x: jnp.asarray(x, jnp.float32)) if xp is jnp else (lambda x: np.array(x, np.float64))
@@ -154,23 +150,22 @@ def scaled_fields(model: mujoco.MjModel, c: Conditions, xp: Any = jnp, masses: b
         ),
         "actuator_ctrlrange": cast(model.actuator_ctrlrange) * c.motor_speed_scale,
     }
-    if masses:
-        frame, leg = model.body("frame").id, model.body("leg").id
-        ones = xp.ones(())
-        body = xp.stack(
-            [
-                c.frame_mass_scale * ones if b == frame else c.leg_mass_scale * ones if b == leg else ones
-                for b in range(model.nbody)
-            ]
-        )
-        mass = cast(model.body_mass) * body
-        fields |= {
-            "body_mass": mass,
-            "body_inertia": cast(model.body_inertia) * body[:, None],
-            "body_invweight0": cast(model.body_invweight0) / body[:, None],
-            "dof_invweight0": cast(model.dof_invweight0) / body[model.dof_bodyid],
-            "body_subtreemass": _subtree_masses(mass, model.body_parentid, xp),
-        }
+    frame, leg = model.body("frame").id, model.body("leg").id
+    ones = xp.ones(())
+    body = xp.stack(
+        [
+            c.frame_mass_scale * ones if b == frame else c.leg_mass_scale * ones if b == leg else ones
+            for b in range(model.nbody)
+        ]
+    )
+    mass = cast(model.body_mass) * body
+    fields |= {
+        "body_mass": mass,
+        "body_inertia": cast(model.body_inertia) * body[:, None],
+        "body_invweight0": cast(model.body_invweight0) / body[:, None],
+        "dof_invweight0": cast(model.dof_invweight0) / body[model.dof_bodyid],
+        "body_subtreemass": _subtree_masses(mass, model.body_parentid, xp),
+    }
     return fields
 
 
@@ -252,8 +247,8 @@ class ConditionRanges:
         return jnp.clip((iteration - self.ramp_start_iteration) / max(self.ramp_iterations, 1), 0.0, 1.0)
 
     @property
-    def varies_masses(self) -> bool:
-        return self.frame_mass_scale != (1.0, 1.0) or self.leg_mass_scale != (1.0, 1.0)
+    def varies_parameters(self) -> bool:
+        return any(getattr(self, name) != (1.0, 1.0) for name in SCALE_FIELDS)
 
     def sample(
         self, rng: jax.Array, n: int, drop_height: float, dt: float, fraction: jax.Array | float = 1.0

@@ -356,13 +356,16 @@ class HopperEnv(HopperTask):
     """Batchable hopper task on MJX. Construct once; `reset` and `step` are pure and jittable.
 
     Each state carries its episode's `Conditions` (`hopper_mjx.conditions`), which `step` applies:
-    the control hold, the push, the parameter scales, the sensor noise and latency. `vary_masses`
-    False compiles the masses in as constants (faster, `conditions.MASS_FIELDS`) and ignores the
-    mass scales; every other condition is always read per row."""
+    the control hold, the push, the sensor noise and latency, and, if `vary_parameters`, the
+    parameter scales. Without it the model stays the compiled constant it was before conditions
+    existed and the scales are ignored: batching the model per row costs about a quarter more per
+    MJX step (0.146 s against 0.118 s for 100 steps of 64 rows, measured; nearly all of it the
+    masses), and it changes how XLA vectorises the physics, so float32 results of the task's own
+    runs would change in their last bits."""
 
-    def __init__(self, params: EnvParams = EnvParams(), vary_masses: bool = False):
+    def __init__(self, params: EnvParams = EnvParams(), vary_parameters: bool = False):
         super().__init__(params)
-        self.vary_masses = vary_masses
+        self.vary_parameters = vary_parameters
         # On this process's own device: in a multi-process run jax.devices()[0] may belong to another.
         device = jax.local_devices()[0]
         self.model = mjx.put_model(self.mj_model, device=device)
@@ -383,8 +386,11 @@ class HopperEnv(HopperTask):
         return leg, frame
 
     def model_for(self, conditions: Conditions) -> mjx.Model:
-        """The MJX model under one episode's parameter scales (under `vmap`, one per row)."""
-        return self.model.replace(**scaled_fields(self.mj_model, conditions, jnp, self.vary_masses))
+        """The MJX model under one episode's parameter scales (under `vmap`, one per row); the
+        compiled model itself without `vary_parameters`."""
+        if not self.vary_parameters:
+            return self.model
+        return self.model.replace(**scaled_fields(self.mj_model, conditions, jnp))
 
     def reset(self, rng: jax.Array, conditions: Conditions | None = None) -> State:
         """A drop under `conditions` (default: the task's own) with a seeded tilt and rotation rate.

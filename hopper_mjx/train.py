@@ -91,7 +91,7 @@ def build(cfg: TrainConfig) -> tuple[HopperEnv, ARS, Callable[..., jax.Array]]:
 def _build(
     env_params: EnvParams, ars_cfg: ARSConfig, ranges: ConditionRanges, num_devices: int | str
 ) -> tuple[HopperEnv, ARS, Callable[..., jax.Array]]:
-    env = HopperEnv(env_params, vary_masses=ranges.varies_masses)
+    env = HopperEnv(env_params, vary_parameters=ranges.varies_parameters)
     mesh = device_mesh(None if num_devices == "all" else int(num_devices))
     ars = ARS(env, ars_cfg, mesh, ranges)
     return env, ars, make_evaluator(env, mesh, ars_cfg.chunk_control_steps)

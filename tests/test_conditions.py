@@ -35,7 +35,7 @@ NOISE = (0.001, 0.01)  # m, m/s
 @pytest.fixture(scope="module")
 def batch_run():
     """(env, conditions, per-step qpos, and while the nominal row is upright: sensed and true obs)."""
-    env = HopperEnv(EnvParams(drop_height=0.05, start_tilt_deg=0.0, start_ang_vel=0.0), vary_masses=True)
+    env = HopperEnv(EnvParams(drop_height=0.05, start_tilt_deg=0.0, start_ang_vel=0.0), vary_parameters=True)
     base = Conditions.grid(
         0.05, 6, frame_mass_scale=[1, 0.8, 1.2, 1, 1, 1], leg_mass_scale=[1, 0.8, 1.2, 1, 1, 1]
     )

@@ -112,13 +112,15 @@ def test_every_layout_gives_the_one_device_run(layouts, layout: str) -> None:
     4 rows differently from one of 2, and the compacting loop steps a device's live rows in slices
     whose sizes follow its share of the batch, so a row's physics can differ in the last bits; the
     observation sums are taken in a fixed order, so that this is the only difference left. Over 4
-    iterations it reaches 4e-5 of the smallest whitening stds.)"""
+    iterations it reached 4e-5 of the smallest whitening stds; since the environment state carries its
+    conditions, latency history and noise stream (a larger loop carry, fused differently), 1.7e-3 of
+    the two foot-velocity stds, 0.0375 m/s, while lengths, evaluations and W still agree as before.)"""
     (p, rows), (p1, rows1) = _run(layouts[layout]), _run(layouts["one_device"])
     for key in ("sim_steps", "mean_length_s", "max_length_s", "eval_mean_s", "episodes", "diverged_episodes"):
         assert [r.get(key) for r in rows] == [r.get(key) for r in rows1], key
     np.testing.assert_allclose(p.weights, p1.weights, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(p.mean, p1.mean, rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(p.std, p1.std, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(p.std, p1.std, rtol=3e-3, atol=1e-6)
     assert np.any(p.weights != 0)
 
 

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from hopper_mjx.conditions import Conditions
+from hopper_mjx.conditions import SCALE_FIELDS, Conditions
 from hopper_mjx.env import EnvParams, HopperEnv, State
 from hopper_mjx.lqr import design_lqr
 from hopper_mjx.native import NativeEvaluator
@@ -50,8 +50,8 @@ class Evaluator:
 
     The LQR is designed for this environment's (nominal) model and closed over as constants; it acts
     on the full, true state, the linear policies on the observation as sensed (noise and latency).
-    Conditions that scale a mass run on a second compiled program of an environment that reads the
-    masses per row (`HopperEnv.vary_masses`), built on first use.
+    Conditions that scale a model parameter run on a second compiled program, of an environment that
+    reads the model per row (`HopperEnv.vary_parameters`), built on first use.
     """
 
     def __init__(self, env: HopperEnv, mesh: Mesh, chunk: int = 100):
@@ -61,9 +61,9 @@ class Evaluator:
         self._traces: dict[tuple[int, int], Any] = {}
 
     @functools.cached_property
-    def _lengths_varying_masses(self) -> Any:
+    def _lengths_varying_parameters(self) -> Any:
         return make_row_evaluator(
-            HopperEnv(self.env.params, vary_masses=True), self.mesh, self.act, self.chunk
+            HopperEnv(self.env.params, vary_parameters=True), self.mesh, self.act, self.chunk
         )
 
     @property
@@ -96,8 +96,8 @@ class Evaluator:
         c = len(conditions.hold)
         rngs = jnp.tile(jax.random.split(jax.random.PRNGKey(seed), episodes), (c, 1))
         rows = conditions.per_episode(episodes)
-        masses = np.any(rows.frame_mass_scale != 1) or np.any(rows.leg_mass_scale != 1)
-        lengths = self._lengths_varying_masses if masses else self._lengths
+        varied = any(np.any(getattr(rows, name) != 1) for name in SCALE_FIELDS)
+        lengths = self._lengths_varying_parameters if varied else self._lengths
         steps = lengths(self.rows(policy, controller, c * episodes), rngs, rows)
         return np.asarray(steps).reshape(c, episodes) * self.env.dt
 
