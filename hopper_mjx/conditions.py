@@ -118,6 +118,10 @@ class Conditions:
         """Row i as numpy scalars (native episodes)."""
         return jax.tree_util.tree_map(lambda x: np.asarray(x)[i], self)
 
+    def scales_parameters(self) -> bool:
+        """Whether any row scales a model parameter (and so needs a model of its own)."""
+        return any(bool(np.any(np.asarray(getattr(self, name)) != 1.0)) for name in SCALE_FIELDS)
+
     def noise_scale(self, xp: Any = jnp) -> Any:
         """Per-observation noise std (44,): positions for the 8 rest lengths and 18 node positions,
         velocities for the 18 node velocities."""
@@ -193,11 +197,9 @@ class ConditionRanges:
     written. `drop_height_m` None keeps the env's `drop_height`. A ramp (a curriculum; `sample`'s
     `fraction`) trains on the task's own conditions until `ramp_start_iteration`, then widens the
     draws linearly to the full ranges over `ramp_iterations`; evaluations always draw from the
-    full ranges.
-    A rollout is pushed with probability
-    `push_probability`, once, with an impulse uniform in `push_impulse_n_s` (N s) spread evenly over
-    `push_duration_s`, starting at a time uniform in `push_time_s`, in a uniformly drawn horizontal
-    direction.
+    full ranges. A rollout is pushed with probability `push_probability`, once, with an impulse
+    uniform in `push_impulse_n_s` (N s) spread evenly over `push_duration_s`, starting at a time
+    uniform in `push_time_s`, in a uniformly drawn horizontal direction.
     """
 
     drop_height_m: tuple[float, float] | None = None
@@ -268,16 +270,16 @@ class ConditionRanges:
         pushed = jax.random.bernoulli(next(keys), self.push_probability, (n,))
         impulse = jnp.where(pushed, uniform(self.push_impulse_n_s), 0.0)
         angle = jax.random.uniform(next(keys), (n,), maxval=2 * jnp.pi)
-        duration = max(1, round(self.push_duration_s / dt))
-        start = jnp.where(pushed, jnp.round(uniform(self.push_time_s) / dt).astype(jnp.int32), 0)
-        force = impulse / (duration * dt)
+        start, end, force = _push_fields(
+            impulse, uniform(self.push_time_s), angle, self.push_duration_s, dt, jnp
+        )
         drawn = Conditions(
             drop_height=uniform(heights),
             perturbation_scale=uniform(self.perturbation_scale),
             hold=integers(self.hold),
-            push_start_step=start,
-            push_end_step=jnp.where(pushed, start + duration, 0),
-            push_force=jnp.stack([force * jnp.cos(angle), force * jnp.sin(angle), jnp.zeros(n)], axis=1),
+            push_start_step=jnp.where(pushed, start, 0),
+            push_end_step=jnp.where(pushed, end, 0),
+            push_force=force,
             **{name: uniform(getattr(self, name)) for name in SCALE_FIELDS},
             position_noise_m=uniform(self.position_noise_m),
             velocity_noise_m_s=uniform(self.velocity_noise_m_s),
@@ -294,19 +296,21 @@ class ConditionRanges:
         return moved.replace(push_start_step=drawn.push_start_step, push_end_step=drawn.push_end_step)
 
 
+def _push_fields(impulse_n_s: Any, start_s: Any, angle: Any, duration_s: float, dt: float, xp: Any) -> tuple:
+    """(start step, end step, force vector in N) of pushes given as impulse (N s) spread evenly over
+    `duration_s` from `start_s`, in the horizontal direction `angle` (rad); for jax.numpy or numpy."""
+    steps = max(1, round(duration_s / dt))
+    start = xp.round(xp.asarray(start_s) / dt).astype(xp.int32)
+    force = xp.asarray(impulse_n_s, xp.float32) / (steps * dt)
+    angle = xp.asarray(angle)
+    vector = xp.stack([force * xp.cos(angle), force * xp.sin(angle), xp.zeros_like(force)], axis=-1)
+    return start, start + steps, vector.astype(xp.float32)
+
+
 def push(
     base: Conditions, impulse_n_s: Any, start_s: Any, angle: Any, duration_s: float, dt: float
 ) -> Conditions:
     """`base` (numpy rows) with one push each: impulse (N s) spread over `duration_s`, from `start_s`,
     in the horizontal direction `angle` (rad)."""
-    steps = max(1, round(duration_s / dt))
-    start = np.round(np.asarray(start_s) / dt).astype(np.int32)
-    force = np.asarray(impulse_n_s, np.float32) / (steps * dt)
-    angle = np.asarray(angle)
-    return base.replace(
-        push_start_step=start,
-        push_end_step=start + steps,
-        push_force=np.stack(
-            [force * np.cos(angle), force * np.sin(angle), np.zeros_like(force)], axis=-1
-        ).astype(np.float32),
-    )
+    start, end, force = _push_fields(impulse_n_s, start_s, angle, duration_s, dt, np)
+    return base.replace(push_start_step=start, push_end_step=end, push_force=force)

@@ -207,16 +207,16 @@ class HopperTask:
         self.action_repeat = control_period_steps(params.control_frequency_hz, self.dt)
         key = m.key("drop")
         self.qpos0, self.act0 = key.qpos.copy(), key.act.copy()
-        self._frame = m.body("frame").id
+        self.frame_body = m.body("frame").id
         self._leg = m.body("leg").id
-        self.frame_qadr = int(m.jnt_qposadr[m.body_jntadr[self._frame]])
+        self.frame_qadr = int(m.jnt_qposadr[m.body_jntadr[self.frame_body]])
         self.leg_qadr = int(m.jnt_qposadr[m.body_jntadr[self._leg]])
-        self._frame_vadr = int(m.jnt_dofadr[m.body_jntadr[self._frame]])
+        self._frame_vadr = int(m.jnt_dofadr[m.body_jntadr[self.frame_body]])
         self._leg_vadr = int(m.jnt_dofadr[m.body_jntadr[self._leg]])
         sites = [m.site(name) for name in NODE_SITES]
         self._node_on_leg = np.array([int(s.bodyid[0]) == self._leg for s in sites])
         self._node_local = np.stack([s.pos for s in sites])
-        self._frame_ipos = m.body_ipos[self._frame].copy()
+        self._frame_ipos = m.body_ipos[self.frame_body].copy()
         self.rest_range = m.actuator_actrange.copy()
         foot = m.site("n4")
         foot_gap0 = key.qpos[self.leg_qadr + 2] + foot.pos[2] - m.geom("n4").size[0]
@@ -454,14 +454,12 @@ class HopperEnv(HopperTask):
         decide = state.steps % (c.hold * self.action_repeat) == 0
         action_ok = jnp.all(jnp.isfinite(action)) | ~decide
         act = state.data.act
-        target = jnp.where(
-            decide & action_ok, self.target(act, jnp.where(action_ok, action, 0.0)), state.target
-        )
+        target = jnp.where(decide & action_ok, self.target(act, action), state.target)
 
         def sim_step(carry, _):
             data, alive, diverged, steps = carry
             pushing = (steps >= c.push_start_step) & (steps < c.push_end_step)
-            force = data.xfrc_applied.at[self._frame, :3].set(jnp.where(pushing, c.push_force, 0.0))
+            force = data.xfrc_applied.at[self.frame_body, :3].set(jnp.where(pushing, c.push_force, 0.0))
             data = mjx.step(model, data.replace(ctrl=(target - data.act) / self.dt, xfrc_applied=force))
             sane = self.sane(data.qpos, data.qvel)
             diverged = diverged | (alive & ~sane)

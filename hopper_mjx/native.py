@@ -27,7 +27,7 @@ import jax
 import mujoco
 import numpy as np
 
-from hopper_mjx.conditions import MAX_LATENCY_STEPS, SCALE_FIELDS, Conditions, native_model
+from hopper_mjx.conditions import MAX_LATENCY_STEPS, Conditions, native_model
 from hopper_mjx.distributed import available_cores
 from hopper_mjx.env import NODE_SITES, EnvParams, HopperEnv, HopperTask
 from hopper_mjx.lqr import LQRController, design_lqr
@@ -146,12 +146,11 @@ def control_step(
     acceleration) ends the episode, as does the horizon.
     """
     model = task.mj_model if model is None else model
-    frame = task.mj_model.body("frame").id
     for _ in range(task.action_repeat):
         d.ctrl[:] = (target - d.act) / task.dt
         if conditions is not None:
             pushing = int(conditions.push_start_step) <= steps < int(conditions.push_end_step)
-            d.xfrc_applied[frame, :3] = conditions.push_force if pushing else 0.0
+            d.xfrc_applied[task.frame_body, :3] = conditions.push_force if pushing else 0.0
         mujoco.mj_step(model, d)
         bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
         if bad or not (task.sane(d.qpos, d.qvel, np) and task.upright(d.qpos, np)):
@@ -180,8 +179,7 @@ def run_episode(
     noise (numpy's, seeded by `spec.noise_seed`: the same distribution as MJX's, not the same draws).
     """
     c = spec.conditions
-    scaled = any(float(getattr(c, name)) != 1.0 for name in SCALE_FIELDS)
-    model = native_model(task.mj_model, c) if scaled else task.mj_model
+    model = native_model(task.mj_model, c) if c.scales_parameters() else task.mj_model
     observe = observe or NativeObserver(task)
     noise = np.random.default_rng(spec.noise_seed)
     noise_scale = c.noise_scale(np)

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
-from hopper_mjx.conditions import SCALE_FIELDS, Conditions
+from hopper_mjx.conditions import Conditions
 from hopper_mjx.env import EnvParams, HopperEnv, State
 from hopper_mjx.lqr import design_lqr
 from hopper_mjx.native import NativeEvaluator
@@ -96,8 +96,7 @@ class Evaluator:
         c = len(conditions.hold)
         rngs = jnp.tile(jax.random.split(jax.random.PRNGKey(seed), episodes), (c, 1))
         rows = conditions.per_episode(episodes)
-        varied = any(np.any(getattr(rows, name) != 1) for name in SCALE_FIELDS)
-        lengths = self._lengths_varying_parameters if varied else self._lengths
+        lengths = self._lengths_varying_parameters if rows.scales_parameters() else self._lengths
         steps = lengths(self.rows(policy, controller, c * episodes), rngs, rows)
         return np.asarray(steps).reshape(c, episodes) * self.env.dt
 
