@@ -24,15 +24,10 @@ from pathlib import Path
 HOLDS = (1, 2, 5)  # 1000, 500, 200 Hz
 
 
-def _cell(successes: int, n: int) -> str:
-    from hopper_mjx.evaluate import wilson_interval
-
-    low, high = wilson_interval(successes, n)
-    return f"{successes}/{n} = {successes / n:.0%} [{low:.0%}, {high:.0%}]"
-
-
 def _column(folder: Path) -> dict[str, str]:
     """One engine's column, read back from the experiments' tables in `folder`."""
+    from hopper_mjx.evaluate import success_cell  # after main() has set up JAX's devices
+
     column = {}
     meta = json.loads((folder / "frequency.json").read_text())
     with open(folder / "frequency.csv") as f:
@@ -41,11 +36,11 @@ def _column(folder: Path) -> dict[str, str]:
                 hz = float(row["control_hz"])
                 label = "(the trained rate)" if hz == meta["control_frequency_hz"] else "target held"
                 up = round(float(row["success"]) * meta["episodes"])
-                column[f"{hz:g} Hz, {label}".replace(", (", " (")] = _cell(up, meta["episodes"])
+                column[f"{hz:g} Hz, {label}".replace(", (", " (")] = success_cell(up, meta["episodes"])
     with open(folder / "long.csv") as f:
         stands = list(csv.DictReader(f))
     up = [r for r in stands if r["stays_up"] == "True"]
-    column["10 minutes"] = _cell(len(up), len(stands))
+    column["10 minutes"] = success_cell(len(up), len(stands))
     yaw = [abs(float(r["final_yaw_deg"])) for r in up]
     column["largest yaw after 10 minutes (deg)"] = f"{max(yaw):.1f}" if yaw else "-"
     return column

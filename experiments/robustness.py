@@ -33,15 +33,10 @@ COLUMNS = {  # experiment -> its condition column and how a value reads in the t
 MAX_HEIGHT_M = 1.5  # the robustness target's range: 0.02 to 1.5 m
 
 
-def _cell(successes: int, n: int) -> str:
-    from hopper_mjx.evaluate import wilson_interval
-
-    low, high = wilson_interval(successes, n)
-    return f"{successes}/{n} [{low:.0%}, {high:.0%}]"
-
-
 def _read(folder: Path, experiment: str) -> dict[str, dict[str, str]]:
     """{controller: {condition label: cell}} of one experiment's results in `folder`."""
+    from hopper_mjx.evaluate import success_cell  # after main() has set up JAX's devices
+
     cells: dict[str, dict[str, str]] = {}
     if experiment == "long":
         if not (folder / "long.csv").exists():
@@ -49,7 +44,7 @@ def _read(folder: Path, experiment: str) -> dict[str, dict[str, str]]:
         with open(folder / "long.csv") as f:
             stands = list(csv.DictReader(f))
         up = sum(r["stays_up"] == "True" for r in stands)
-        return {"policy": {"stand 10 minutes": _cell(up, len(stands))}}
+        return {"policy": {"stand 10 minutes": success_cell(up, len(stands))}}
     path = folder / f"{experiment}.csv"
     if not path.exists():
         return cells
@@ -60,7 +55,7 @@ def _read(folder: Path, experiment: str) -> dict[str, dict[str, str]]:
             if experiment == "heights" and float(row[column]) > MAX_HEIGHT_M + 1e-9:
                 continue
             up = round(float(row["success"]) * episodes)
-            cells.setdefault(row["controller"], {})[label(row[column])] = _cell(up, episodes)
+            cells.setdefault(row["controller"], {})[label(row[column])] = success_cell(up, episodes)
     return cells
 
 

@@ -183,7 +183,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from hopper_mjx import evaluate as ev
-from hopper_mjx.conditions import Conditions, push
+from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import from_dict
 from hopper_mjx.env import HopperEnv, quat_to_mat
 from hopper_mjx.policy import load_policy
@@ -271,17 +271,7 @@ fig.tight_layout()
         "code",
         """\
 evaluator = ev.build_evaluator(dataclasses.replace(params, horizon_steps=HORIZON_STEPS))
-rng = np.random.default_rng(0)
-n = len(ev.PUSH_IMPULSES_N_S)
-start_s, angle = rng.uniform(*ev.PUSH_TIME_S, EPISODES), rng.uniform(0, 2 * np.pi, EPISODES)
-pushes = push(
-    Conditions.nominal(params.drop_height, n * EPISODES, np),
-    np.repeat(ev.PUSH_IMPULSES_N_S, EPISODES),
-    np.tile(start_s, n),
-    np.tile(angle, n),
-    ev.PUSH_DURATION_S,
-    env.dt,
-)
+pushes, _, _ = ev.push_conditions(params.drop_height, ev.PUSH_IMPULSES_N_S, EPISODES, 0, env.dt)
 sweeps = {
     "drop height (m)": (
         ev.HEIGHTS_M,
@@ -291,10 +281,7 @@ sweeps = {
         [params.control_frequency_hz / k for k in ev.HOLDS],
         Conditions.grid(params.drop_height, len(ev.HOLDS), hold=ev.HOLDS),
     ),
-    "push (N s)": (
-        ev.PUSH_IMPULSES_N_S,
-        jax.tree_util.tree_map(lambda x: x.reshape(n, EPISODES, *x.shape[1:]), pushes),
-    ),
+    "push (N s)": (ev.PUSH_IMPULSES_N_S, pushes),
 }
 fig, axes = plt.subplots(1, len(sweeps), figsize=(15, 4))
 for ax, (label, (values, conditions)) in zip(axes, sweeps.items(), strict=True):

@@ -29,12 +29,13 @@ from hopper_mjx.evaluate.experiments import (
     long_experiment,
     parameters_experiment,
     perturbation_experiment,
+    push_conditions,
     push_experiment,
     run_experiment,
     sensors_experiment,
     strip_indices,
 )
-from hopper_mjx.evaluate.reporting import breaking_points, reached, summarise, wilson_interval
+from hopper_mjx.evaluate.reporting import breaking_points, reached, success_cell, summarise, wilson_interval
 
 __all__ = [
     "CONTROLLERS",
@@ -63,11 +64,13 @@ __all__ = [
     "long_experiment",
     "parameters_experiment",
     "perturbation_experiment",
+    "push_conditions",
     "push_experiment",
     "reached",
     "run_experiment",
     "sensors_experiment",
     "strip_indices",
+    "success_cell",
     "summarise",
     "wilson_interval",
 ]

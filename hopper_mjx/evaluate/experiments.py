@@ -224,6 +224,22 @@ def perturbation_experiment(
     )
 
 
+def push_conditions(
+    task_height: float, impulses: Sequence[float], episodes: int, seed: int, dt: float
+) -> tuple[Conditions, np.ndarray, np.ndarray]:
+    """(conditions of shape (impulse, episode), push start times s, push angles rad): each episode's
+    time uniform in PUSH_TIME_S and direction uniform, drawn from `seed`, the same at every impulse."""
+    draws = np.random.default_rng(seed)
+    start_s = draws.uniform(*PUSH_TIME_S, episodes)
+    angle = draws.uniform(0.0, 2 * np.pi, episodes)
+    c = len(impulses)
+    base = Conditions.nominal(task_height, c * episodes, np)
+    rows = push(
+        base, np.repeat(impulses, episodes), np.tile(start_s, c), np.tile(angle, c), PUSH_DURATION_S, dt
+    )
+    return jax.tree_util.tree_map(lambda x: x.reshape(c, episodes, *x.shape[1:]), rows), start_s, angle
+
+
 def push_experiment(
     evaluator: AnyEvaluator,
     policy: LinearPolicy,
@@ -237,15 +253,7 @@ def push_experiment(
     at a time uniform in PUSH_TIME_S and in a uniform direction, both drawn per episode from `seed`
     (the same draws at every impulse). The zero policy is left out: it falls before any push."""
     env = evaluator.env
-    draws = np.random.default_rng(seed)
-    start_s = draws.uniform(*PUSH_TIME_S, episodes)
-    angle = draws.uniform(0.0, 2 * np.pi, episodes)
-    c = len(impulses)
-    base = Conditions.nominal(env.params.drop_height, c * episodes, np)
-    rows = push(
-        base, np.repeat(impulses, episodes), np.tile(start_s, c), np.tile(angle, c), PUSH_DURATION_S, env.dt
-    )
-    conditions = jax.tree_util.tree_map(lambda x: x.reshape(c, episodes, *x.shape[1:]), rows)
+    conditions, start_s, angle = push_conditions(env.params.drop_height, impulses, episodes, seed, env.dt)
     results = _sweep(evaluator, policy, conditions, controllers or ("policy", "lqr"), episodes, seed)
     extra = {
         "push_duration_s": PUSH_DURATION_S,

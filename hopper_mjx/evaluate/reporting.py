@@ -36,6 +36,12 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float,
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def success_cell(successes: int, n: int) -> str:
+    """A success count as a table shows it: "k/n = rate [95% interval]"."""
+    low, high = wilson_interval(successes, n)
+    return f"{successes}/{n} = {successes / n:.0%} [{low:.0%}, {high:.0%}]"
+
+
 def summarise(lengths_s: np.ndarray, horizon_s: float) -> dict[str, float]:
     """Mean, spread and success fraction (episodes that reached the horizon) of one condition, with the
     success fraction's 95% confidence interval."""
