@@ -123,7 +123,9 @@ def measure(directions: int, policy_file: str | None, reps: int) -> dict:
     cfg = config_lib.load(PAPER_CONFIG)
     ars_cfg = dataclasses.replace(cfg.ars, num_directions=directions, top_directions=directions // 2)
     env = HopperEnv(cfg.env)
-    ars = ARS(env, ars_cfg, device_mesh())
+    ars = ARS(
+        env, ars_cfg, device_mesh(), policy=cfg.policy, chunk_control_steps=cfg.runtime.chunk_control_steps
+    )
     state = ars.init(0)
     if policy_file:
         policy, _ = load_policy(policy_file)
@@ -159,7 +161,7 @@ def measure(directions: int, policy_file: str | None, reps: int) -> dict:
                 np.asarray(weights, np.float64),
                 mean,
                 std,
-                ars_cfg.action_scale,
+                cfg.policy.action_scale,
                 qpos,
                 qvel,
             )

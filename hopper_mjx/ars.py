@@ -6,11 +6,11 @@ soon as every episode in the batch has ended, then update the running observatio
 The rollouts are split over the JAX devices with `shard_map`; each device stops its own batch as soon as
 its own episodes have ended.
 
-Variants: V1 (`normalize_observations=False`) acts on raw observations; V2 on observations whitened by
-the running mean and std of every state visited in the rollouts. With `top_directions < num_directions`
-only the best b directions, ranked by max(r+, r-), enter the update (V1-t / V2-t). The update direction
-is scaled by the standard deviation of the 2b returns used and applied through an optax optimiser
-(plain SGD with the step size reproduces the paper's update exactly).
+Variants: V1 (`PolicyConfig.normalize_observations=False`) acts on raw observations; V2 on observations
+whitened by the running mean and std of every state visited in the rollouts. With `top_directions <
+num_directions` only the best b directions, ranked by max(r+, r-), enter the update (V1-t / V2-t).
+The update direction is scaled by the standard deviation of the 2b returns used and applied through an
+optax optimiser (plain SGD with the step size reproduces the paper's update exactly).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from hopper_mjx.conditions import ConditionRanges, Conditions
-from hopper_mjx.config import ARSConfig
+from hopper_mjx.config import ARSConfig, PolicyConfig, RuntimeConfig
 from hopper_mjx.env import HopperEnv
 from hopper_mjx.policy import LinearPolicy
 from hopper_mjx.rollout import Policy, control_steps, simulate
@@ -104,18 +104,30 @@ def ascent_direction(
 
 
 class ARS:
-    """Builds the jitted ARS iteration and evaluation for one environment, config and device mesh;
-    each direction's pair of rollouts runs under conditions drawn from `ranges` (default: the task's)."""
+    """Builds the jitted ARS iteration for one environment, search, policy form and device mesh; each
+    direction's pair of rollouts runs under conditions drawn from `ranges` (default: the task's), in
+    chunks of `chunk_control_steps` (hopper_mjx.rollout.simulate)."""
 
-    def __init__(self, env: HopperEnv, cfg: ARSConfig, mesh: Mesh, ranges: ConditionRanges | None = None):
+    def __init__(
+        self,
+        env: HopperEnv,
+        cfg: ARSConfig,
+        mesh: Mesh,
+        ranges: ConditionRanges | None = None,
+        policy: PolicyConfig | None = None,
+        chunk_control_steps: int = RuntimeConfig.chunk_control_steps,
+    ):
         self.env, self.cfg, self.mesh = env, cfg, mesh
         self.ranges = ConditionRanges() if ranges is None else ranges
+        self.policy_cfg = PolicyConfig() if policy is None else policy
+        self.chunk_control_steps = chunk_control_steps
         self.optimizer = make_optimizer(cfg)
         self.max_control_steps = control_steps(
-            env.params.horizon_steps, env.action_repeat, cfg.chunk_control_steps
+            env.params.horizon_steps, env.action_repeat, chunk_control_steps
         )
-        self.project = equivariant_projection(env) if cfg.symmetric_policy else None
-        self.symmetrize = symmetric_statistics(env) if cfg.symmetric_policy else None
+        symmetric = self.policy_cfg.symmetric
+        self.project = equivariant_projection(env) if symmetric else None
+        self.symmetrize = symmetric_statistics(env) if symmetric else None
         self.iteration = jax.jit(self._iteration)
 
     def replicate(self, state: ARSState) -> ARSState:
@@ -173,7 +185,7 @@ class ARS:
             conditions,
             state.normalizer.mean,
             self.max_control_steps,
-            cfg.chunk_control_steps,
+            self.chunk_control_steps,
         )
 
         returns = out.length_steps.astype(jnp.float32)
@@ -215,12 +227,12 @@ class ARS:
 
     def _policy(self, normalizer: Normalizer) -> Policy:
         mean, std = self.whitening(normalizer)
-        scale = self.cfg.action_scale
+        scale = self.policy_cfg.action_scale
         return lambda w, s: LinearPolicy(w, mean, std, scale)(s.obs)
 
     def whitening(self, normalizer: Normalizer) -> tuple[jax.Array, jax.Array]:
         """(mean, std) the policy divides by: the running statistics for V2, identity for V1."""
-        if self.cfg.normalize_observations:
+        if self.policy_cfg.normalize_observations:
             if self.symmetrize is None:
                 return normalizer.mean, normalizer.std()
             mean, var = self.symmetrize(normalizer.mean, normalizer.var)
@@ -230,4 +242,4 @@ class ARS:
     def policy(self, state: ARSState) -> LinearPolicy:
         """The noiseless policy of a training state, as evaluated and exported."""
         mean, std = self.whitening(state.normalizer)
-        return LinearPolicy(state.weights, mean, std, self.cfg.action_scale)
+        return LinearPolicy(state.weights, mean, std, self.policy_cfg.action_scale)

@@ -80,10 +80,10 @@ def _configure_devices(num_devices: int | str) -> None:
 def _start_jax(cfg: config_lib.TrainConfig) -> None:
     """Join a multi-process run (each process keeps JAX's own device count: its GPUs, or
     JAX_NUM_CPU_DEVICES CPU devices), or make this machine's CPU cores the JAX devices."""
-    if cfg.distributed:
+    if cfg.runtime.distributed:
         distributed.initialize()
     else:
-        _configure_devices(cfg.num_devices)
+        _configure_devices(cfg.runtime.num_devices)
 
 
 def _check_device_count(num_devices: int | str) -> None:
@@ -110,21 +110,23 @@ class Progress:
         self.open_line = False
 
     def __call__(self, row: dict, cfg: config_lib.TrainConfig) -> None:
-        self.longest = max(self.longest, row["max_length_s"])
+        self.longest = max(self.longest, row["training/max_length_s"])
         it, total = row["iteration"], cfg.iterations
         bar = "#" * int(20 * it / total)
         evaluation = (
-            f" | eval {row['eval_mean_s']:.2f}s {row['eval_success']:.0%}" if "eval_mean_s" in row else ""
+            f" | eval {row['eval/mean_length_s']:.2f}s {row['eval/success']:.0%}"
+            if "eval/mean_length_s" in row
+            else ""
         )
         text = (
             f"[{bar:<20}] it {it}/{total} | episodes {row['episodes']} | rollouts mean "
-            f"{row['mean_length_s']:.2f}s, longest so far {self.longest:.2f}s{evaluation} | "
-            f"{row['steps_per_s'] / 1e3:.0f}k steps/s | {time.perf_counter() - self.t0:.0f}s"
+            f"{row['training/mean_length_s']:.2f}s, longest so far {self.longest:.2f}s{evaluation} | "
+            f"{row['machine/steps_per_s'] / 1e3:.0f}k steps/s | {time.perf_counter() - self.t0:.0f}s"
         )
         if self.tty:
             self.stream.write("\r" + text + "\033[K")
             self.open_line = True
-        elif "eval_mean_s" in row or it == total:
+        elif "eval/mean_length_s" in row or it == total:
             self.stream.write(text + "\n")
         self.stream.flush()
 
@@ -145,9 +147,9 @@ def _cmd_train(args: argparse.Namespace) -> None:
         )
     if args.resume and not (out / "config.json").exists():
         raise UsageError(f"--resume: {out} holds no run to resume")
-    if not (args.dry_run and cfg.distributed):  # a dry run does not wait for the other processes
+    if not (args.dry_run and cfg.runtime.distributed):  # a dry run does not wait for the other processes
         _start_jax(cfg)
-        _check_device_count(cfg.num_devices)
+        _check_device_count(cfg.runtime.num_devices)
     if args.dry_run:
         print(json.dumps(config_lib.to_dict(cfg), indent=2))
         return
@@ -170,9 +172,9 @@ def _cmd_train(args: argparse.Namespace) -> None:
         return
     last = rows[-1]
     print(
-        f"done: {last['episodes']} episodes, {last['wall_s']:.0f} s; final eval "
-        f"{last.get('eval_mean_s', float('nan')):.2f} s mean, {last.get('eval_success', 0):.0%} of "
-        f"{cfg.eval_episodes} episodes reach the horizon; outputs in {out}"
+        f"done: {last['episodes']} episodes, {last['machine/wall_s']:.0f} s; final eval "
+        f"{last.get('eval/mean_length_s', float('nan')):.2f} s mean, {last.get('eval/success', 0):.0%} of "
+        f"{cfg.evaluation.episodes} episodes reach the horizon; outputs in {out}"
     )
 
 
@@ -282,9 +284,9 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
         for _, (name, _, _) in in_shard(runs, (index, count)):
             print(Path(args.out) / name)
         return
-    if any(cfg.distributed for _, _, cfg in runs):
+    if any(cfg.runtime.distributed for _, _, cfg in runs):
         raise UsageError(f"{args.sweep}: a sweep runs in one process; `distributed` is for `train`")
-    wanted = max((cfg.num_devices for _, _, cfg in runs), key=lambda n: 1 << 30 if n == "all" else n)
+    wanted = max((cfg.runtime.num_devices for _, _, cfg in runs), key=lambda n: 1 << 30 if n == "all" else n)
     _configure_devices(wanted)
     _check_device_count(wanted)
     from hopper_mjx.train import train

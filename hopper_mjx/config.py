@@ -1,8 +1,10 @@
 """Run configuration: frozen dataclasses, loaded from JSON and validated before anything is computed.
 
-A config file is a JSON object whose keys are the fields of `TrainConfig`; `env`, `ars` and
-`conditions` are nested objects with the fields of `EnvParams`, `ARSConfig` and `ConditionRanges`
-(ranges are [low, high] lists). Missing keys take the defaults below. An unknown
+A config file is a JSON object whose keys are the fields of `TrainConfig`: `seed`, `iterations` and
+one nested object per concern, with the fields of `EnvParams` (`env`), `ConditionRanges`
+(`conditions`; ranges are [low, high] lists), `ARSConfig` (`ars`), `PolicyConfig` (`policy`),
+`EvaluationConfig` (`evaluation`) and `RuntimeConfig` (`runtime`). Missing keys take the defaults
+below; keys of the older, flatter layout are read at their new places (`MOVED_KEYS`). An unknown
 key, a value of the wrong type, or a value out of range raises `ConfigError` naming the key's dotted path
 (a key that is empty or holds unprintable characters is named as a JSON string, e.g. `"a\\nb"`).
 
@@ -45,7 +47,7 @@ MAX_DIRECTIONS = 65536
 """ARS simulates 2 * num_directions rollouts at once; at about 8 KB of `mjx.Data` each (more for the
 loop's carries), 65536 directions already ask for gigabytes. The paper uses 32."""
 MAX_EVAL_EPISODES = 65536
-"""Evaluation simulates all `eval_episodes` at once: the same memory bound as `MAX_DIRECTIONS`."""
+"""Evaluation simulates all `evaluation.episodes` at once: the same memory bound as `MAX_DIRECTIONS`."""
 MAX_DEVICES = 1024
 """XLA's CPU client creates every requested device up front: 4096 take seconds and 600 MB, 100000 did
 not finish in minutes and took 4 GB; 2**31 fails. 1024 is far beyond one machine's accelerators.
@@ -69,27 +71,18 @@ class ConfigError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class ARSConfig:
-    """ARS hyperparameters (Mania et al. 2018 names: N, b, alpha, nu).
+    """The search (Mania et al. 2018 names: N, b, alpha, nu, and the optimiser that applies the step).
 
-    `symmetric_policy` restricts the search to linear policies that respect the hopper's D4 symmetry
-    (hopper_mjx.symmetry): 56 free parameters instead of 352, and symmetric motions (the drop, the
-    bounce) can no longer excite tilting cable patterns.
-    `action_scale` maps the policy's output to the action's metres (`env.action_meaning`): 0.01 makes
-    W x ~ 1 a 1 cm target offset for "target" (the rest lengths span 12 cm); for "change" 3e-4 made
-    W x ~ 1 full motor speed at 1000 Hz (0.3 mm per 1 ms). Either way W stays of order one.
     The defaults are paper.json's: step 0.05 and noise 0.1, affordable once the search is symmetric
-    (the paper's 0.02 / 0.03 left plain and symmetric ARS below 1.5 s for thousands of episodes here).
+    (`PolicyConfig.symmetric`; the paper's 0.02 / 0.03 left plain and symmetric ARS below 1.5 s for
+    thousands of episodes here).
     """
 
     num_directions: int = 32
     top_directions: int = 16
     step_size: float = 0.05
     noise_std: float = 0.1
-    normalize_observations: bool = True
-    symmetric_policy: bool = True
-    action_scale: float = 0.01
     optimizer: str = "sgd"
-    chunk_control_steps: int = 100
 
     def validate(self) -> None:
         checks = {
@@ -97,61 +90,114 @@ class ARSConfig:
             "top_directions": 1 <= self.top_directions <= self.num_directions,
             "step_size": self.step_size > 0,
             "noise_std": self.noise_std > 0,
-            "action_scale": self.action_scale > 0,
             "optimizer": self.optimizer in ("sgd", "adam"),
+        }
+        _raise_first(checks, self)
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """What the linear policy is: its inputs, its symmetry and the unit of its output.
+
+    `normalize_observations`: whiten the observations by the running mean and std of every state
+    visited (ARS V2) instead of acting on them raw (V1).
+    `symmetric` restricts W to linear policies that respect the hopper's D4 symmetry
+    (hopper_mjx.symmetry): 56 free parameters instead of 352, and symmetric motions (the drop, the
+    bounce) can no longer excite tilting cable patterns.
+    `action_scale` maps the policy's output to the action's metres (`env.action_meaning`): 0.01 makes
+    W x ~ 1 a 1 cm target offset for "target" (the rest lengths span 12 cm); for "change" 3e-4 made
+    W x ~ 1 full motor speed at 1000 Hz (0.3 mm per 1 ms). Either way W stays of order one.
+    """
+
+    normalize_observations: bool = True
+    symmetric: bool = True
+    action_scale: float = 0.01
+
+    def validate(self) -> None:
+        _raise_first({"action_scale": self.action_scale > 0}, self)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluationConfig:
+    """How the noiseless policy is judged during training, and when that ends the run.
+
+    Every `every` iterations (and at the end) the policy is evaluated on `episodes` seeded drops, under
+    conditions drawn from the config's ranges. `stop_when_solved` > 0 ends the run, as if its budget
+    were spent, after that many consecutive evaluations in which at least `SOLVED_SUCCESS` of the
+    episodes reached the horizon (0: never).
+    """
+
+    every: int = 10
+    episodes: int = 10
+    stop_when_solved: int = 0
+
+    def validate(self) -> None:
+        checks = {
+            "every": self.every >= 1,
+            "episodes": 1 <= self.episodes <= MAX_EVAL_EPISODES,
+            "stop_when_solved": 0 <= self.stop_when_solved <= INT32_MAX,
+        }
+        _raise_first(checks, self)
+
+
+@dataclasses.dataclass(frozen=True)
+class RuntimeConfig:
+    """How the run uses the machine; none of it changes what is learned (up to float round-off).
+
+    `num_devices`: how many JAX devices share the rollouts (counted over all processes), or "all"; on a
+    CPU machine each core is made a device. `distributed`: join the other processes of a multi-process
+    run (hopper_mjx.distributed) before anything else. These two (`LAYOUT_KEYS`) may differ when a run
+    is resumed. `chunk_control_steps`: control steps simulated between two checks for ended episodes
+    (and compactions of the live ones); `checkpoint_every` iterations a checkpoint is written (and at
+    the end).
+    """
+
+    num_devices: int | str = "all"
+    distributed: bool = False
+    chunk_control_steps: int = 100
+    checkpoint_every: int = 10
+
+    def validate(self) -> None:
+        checks = {
+            "num_devices": self.num_devices == "all"
+            or (isinstance(self.num_devices, int) and 1 <= self.num_devices <= MAX_DEVICES),
             "chunk_control_steps": 1 <= self.chunk_control_steps <= MAX_CHUNK_CONTROL_STEPS,
+            "checkpoint_every": self.checkpoint_every >= 1,
         }
         _raise_first(checks, self)
 
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """A whole training run: task, algorithm, budget and bookkeeping.
-
-    `iterations` is the budget; `eval_every` iterations the noiseless policy is evaluated on
-    `eval_episodes` seeded drops; `checkpoint_every` iterations a checkpoint is written (and at the end).
-    `stop_when_solved` > 0 ends the run, as if its budget were spent, after that many consecutive
-    evaluations in which at least `SOLVED_SUCCESS` of the episodes reached the horizon (0: never).
-    `num_devices`: how many JAX devices share the rollouts (counted over all processes), or "all"; on a
-    CPU machine each core is made a device. `distributed`: join the other processes of a multi-process
-    run (hopper_mjx.distributed) before anything else. These two (`LAYOUT_KEYS`) choose the hardware,
-    not the experiment: a run may be resumed with other values.
-    """
+    """A whole training run, one section per concern: the task (`env`, and the per-episode
+    `conditions` it is trained under), the search (`ars`), the policy, its evaluation, and the machine
+    (`runtime`). `iterations` is the budget."""
 
     seed: int = 0
     iterations: int = 100
-    eval_every: int = 10
-    eval_episodes: int = 10
-    checkpoint_every: int = 10
-    stop_when_solved: int = 0
-    num_devices: int | str = "all"
-    distributed: bool = False
     env: EnvParams = dataclasses.field(default_factory=EnvParams)
-    ars: ARSConfig = dataclasses.field(default_factory=ARSConfig)
     conditions: ConditionRanges = dataclasses.field(default_factory=ConditionRanges)
+    ars: ARSConfig = dataclasses.field(default_factory=ARSConfig)
+    policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)
+    evaluation: EvaluationConfig = dataclasses.field(default_factory=EvaluationConfig)
+    runtime: RuntimeConfig = dataclasses.field(default_factory=RuntimeConfig)
 
     def validate(self) -> None:
         checks = {
             "seed": 0 <= self.seed <= SEED_MAX,
             "iterations": 1 <= self.iterations <= INT32_MAX,
-            "eval_every": self.eval_every >= 1,
-            "eval_episodes": 1 <= self.eval_episodes <= MAX_EVAL_EPISODES,
-            "checkpoint_every": self.checkpoint_every >= 1,
-            "stop_when_solved": 0 <= self.stop_when_solved <= INT32_MAX,
-            "num_devices": self.num_devices == "all"
-            or (isinstance(self.num_devices, int) and 1 <= self.num_devices <= MAX_DEVICES),
         }
         _raise_first(checks, self)
         self._validate_budget()
 
     def _validate_budget(self) -> None:
-        """The int32 quantities that the env, algorithm and bookkeeping settings imply together.
+        """The int32 quantities that the env, algorithm and runtime settings imply together.
 
         Mirrors hopper_mjx.rollout / ars: a training rollout runs `control_steps(...)` control steps of
         `period` simulation steps (the horizon rounded up to whole chunks), 2 * num_directions of them
         per iteration, padded to a multiple of the device count; their steps are summed in int32.
         """
-        env, ars = self.env, self.ars
+        env, ars, runtime = self.env, self.ars, self.runtime
         period = env.control_period()
         if period > env.horizon_steps:
             raise ConfigError(
@@ -165,14 +211,14 @@ class TrainConfig:
                 f"(ars.num_directions) are {episodes} episodes, more than the int32 episode counter "
                 f"holds ({INT32_MAX})"
             )
-        rollout_steps = control_steps(env.horizon_steps, period, ars.chunk_control_steps) * period
-        devices = MAX_DEVICES if self.num_devices == "all" else int(self.num_devices)
+        rollout_steps = control_steps(env.horizon_steps, period, runtime.chunk_control_steps) * period
+        devices = MAX_DEVICES if runtime.num_devices == "all" else int(runtime.num_devices)
         rows = 2 * ars.num_directions + devices - 1
         if rollout_steps * rows > INT32_MAX:
             raise ConfigError(
                 f"ars.num_directions: 2 x {ars.num_directions} rollouts (padded to {rows} for up to "
                 f"{devices} devices) of up to {rollout_steps} simulation steps each (env.horizon_steps "
-                f"rounded up to whole ars.chunk_control_steps) are "
+                f"rounded up to whole runtime.chunk_control_steps) are "
                 f"{rollout_steps * rows} steps per iteration, more than the int32 step sums hold "
                 f"({INT32_MAX}); lower one of them"
             )
@@ -288,8 +334,45 @@ def _build(cls: type, raw: Any, prefix: str = "") -> Any:
     return obj
 
 
+MOVED_KEYS: dict[str, str] = {
+    "eval_every": "evaluation.every",
+    "eval_episodes": "evaluation.episodes",
+    "stop_when_solved": "evaluation.stop_when_solved",
+    "num_devices": "runtime.num_devices",
+    "distributed": "runtime.distributed",
+    "checkpoint_every": "runtime.checkpoint_every",
+    "ars.chunk_control_steps": "runtime.chunk_control_steps",
+    "ars.normalize_observations": "policy.normalize_observations",
+    "ars.symmetric_policy": "policy.symmetric",
+    "ars.action_scale": "policy.action_scale",
+}
+"""Where each key of the layout before the grouping by concern lives now. Every config, policy file,
+run folder and sweep written before holds the old keys; they load unchanged, with the same meaning."""
+
+
+def migrate(raw: Any) -> Any:
+    """`raw` with every `MOVED_KEYS` key at its new place (a copy); a key given at both places is an
+    error, since the two could disagree. Anything that is not an object is left for `_build` to name."""
+    if not isinstance(raw, dict):
+        return raw
+    doc = {key: dict(value) if isinstance(value, dict) else value for key, value in raw.items()}
+    for old, new in MOVED_KEYS.items():
+        *old_section, old_leaf = old.split(".")
+        source = doc.get(old_section[0]) if old_section else doc
+        if not isinstance(source, dict) or old_leaf not in source:
+            continue
+        section, leaf = new.split(".")
+        target = doc.setdefault(section, {})
+        if not isinstance(target, dict):
+            continue
+        if leaf in target:
+            raise ConfigError(f"{old}: this key moved to {new}, which the config also sets; keep one")
+        target[leaf] = source.pop(old_leaf)
+    return doc
+
+
 def from_dict(raw: dict[str, Any]) -> TrainConfig:
-    return _build(TrainConfig, raw)
+    return _build(TrainConfig, migrate(raw))
 
 
 def check_nesting(doc: Any, what: str, limit: int = MAX_NESTING) -> None:
@@ -334,12 +417,17 @@ def load(path: str | Path) -> TrainConfig:
 
 
 LAYOUT_KEYS = ("num_devices", "distributed")
+"""The `runtime` fields that choose the hardware, not the experiment: a run may be resumed with others."""
 
 
 def same_experiment(a: TrainConfig, b: TrainConfig) -> bool:
-    """Equal in everything but the device layout (LAYOUT_KEYS)."""
-    layout = {k: None for k in LAYOUT_KEYS}
-    return dataclasses.replace(a, **layout) == dataclasses.replace(b, **layout)
+    """Equal in everything but the device layout (runtime's LAYOUT_KEYS)."""
+
+    def without_layout(cfg: TrainConfig) -> TrainConfig:
+        runtime = dataclasses.replace(cfg.runtime, **{k: None for k in LAYOUT_KEYS})
+        return dataclasses.replace(cfg, runtime=runtime)
+
+    return without_layout(a) == without_layout(b)
 
 
 def to_dict(cfg: TrainConfig) -> dict[str, Any]:

@@ -31,12 +31,12 @@ def plot_learning_curve(
         episodes = [r["episodes"] for r in rows]
         ax.plot(
             episodes,
-            [r["mean_length_s"] for r in rows],
+            [r["training/mean_length_s"] for r in rows],
             lw=1,
             alpha=0.5 if len(runs) > 1 else 1.0,
             label=f"{label}: rollouts",
         )
-        evals = [(r["episodes"], r["eval_mean_s"]) for r in rows if "eval_mean_s" in r]
+        evals = [(r["episodes"], r["eval/mean_length_s"]) for r in rows if "eval/mean_length_s" in r]
         if evals:
             ax.plot(*zip(*evals, strict=True), "o", ms=3, label=f"{label}: evaluation")
     if len(runs) > 1:
@@ -51,7 +51,10 @@ def _on_common_grid(runs: Sequence[Sequence[dict[str, Any]]]) -> tuple[np.ndarra
     end = min(rows[-1]["episodes"] for rows in runs)
     grid = np.linspace(0, end, 200)
     curves = np.stack(
-        [np.interp(grid, [r["episodes"] for r in rows], [r["mean_length_s"] for r in rows]) for rows in runs]
+        [
+            np.interp(grid, [r["episodes"] for r in rows], [r["training/mean_length_s"] for r in rows])
+            for rows in runs
+        ]
     )
     return grid, curves
 

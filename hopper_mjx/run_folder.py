@@ -46,16 +46,36 @@ class RunError(Exception):
     """A run folder that cannot be used as asked; the message names the file and what is wrong."""
 
 
+RENAMED_METRICS = {
+    "sim_steps": "training/sim_steps",
+    "mean_length_s": "training/mean_length_s",
+    "max_length_s": "training/max_length_s",
+    "sigma_returns": "training/sigma_returns",
+    "diverged_episodes": "training/diverged_episodes",
+    "update_skipped": "training/update_skipped",
+    "eval_mean_s": "eval/mean_length_s",
+    "eval_success": "eval/success",
+    "sim_steps_computed": "machine/sim_steps_computed",
+    "iteration_s": "machine/iteration_s",
+    "steps_per_s": "machine/steps_per_s",
+    "wall_s": "machine/wall_s",
+}
+"""Each metric key of the files written before the keys were grouped, and its name now: those files
+read back as if written today, so a run started before resumes and plots as any other."""
+
+
 def read_metrics(path: Path) -> list[Row]:
-    """Rows of a metrics file; a torn last line (a crash mid-write) is ignored."""
+    """Rows of a metrics file, keys as `train.iterate` names them; a torn last line (a crash
+    mid-write) is ignored."""
     if not path.exists():
         return []
     rows = []
     for line in path.read_text().splitlines():
         try:
-            rows.append(json.loads(line))
+            row = json.loads(line)
         except json.JSONDecodeError:
             break
+        rows.append({RENAMED_METRICS.get(key, key): value for key, value in row.items()})
     return rows
 
 
@@ -190,7 +210,7 @@ class RunFolder:
 
     def save_best(self, cfg: TrainConfig, task: HopperTask, best: LinearPolicy, score: float) -> None:
         if self.primary:
-            info = {"eval_mean_s": float(score)}
+            info = {"eval/mean_length_s": float(score)}
             save_policy(self.path / "policy_best.npz", best, to_dict(cfg), info, task.interface())
 
     def export(
@@ -203,8 +223,8 @@ class RunFolder:
         best_score: float,
     ) -> None:
         """`policy_final.npz` (with `info`: iteration, episodes, `finished`: whether the run ended by
-        its budget or by `stop_when_solved`, not by a signal or an export) and `policy_best.npz`, each
-        with the config and the task's interface."""
+        its budget or by `evaluation.stop_when_solved`, not by a signal or an export) and
+        `policy_best.npz`, each with the config and the task's interface."""
         if self.primary:
             save_policy(self.path / "policy_final.npz", final, to_dict(cfg), info, task.interface())
             self.save_best(cfg, task, best, best_score)

@@ -6,12 +6,14 @@ Sweep file (JSON):
    "list": [{"ars.num_directions": 8}],             # these override sets
    "seeds": [0, 1],
    "solved_success": 0.9}                           # evaluation success rate that counts as solved
-Keys are dotted config paths. Every run's config is built and validated before the first run starts, so a
-bad key fails the whole sweep at once, naming it. Each run lives in OUT/<name>/; a finished run (its
-policy_final.npz says so) is skipped on restart, an unfinished one is resumed. A run's name is its
-overrides and seed, e.g. `ars.step_size=0.02,seed=0`; a name longer than a file name may be (`NAME_MAX`
-bytes) keeps its start and ends in a hash of the whole; two runs whose names coincide (a value or seed
-listed twice) would share a folder and fail the sweep. Every error message starts with `sweep`.
+Keys are dotted config paths (a key of the layout before the grouping by concern, `config.MOVED_KEYS`,
+sets its new place, and the run keeps the name it had). Every run's config is built and validated
+before the first run starts, so a bad key fails the whole sweep at once, naming it. Each run lives in
+OUT/<name>/; a finished run (its policy_final.npz says so) is skipped on restart, an unfinished one is
+resumed. A run's name is its overrides and seed, e.g. `ars.step_size=0.02,seed=0`; a name longer than a
+file name may be (`NAME_MAX` bytes) keeps its start and ends in a hash of the whole; two runs whose
+names coincide (a value or seed listed twice) would share a folder and fail the sweep. Every error
+message starts with `sweep`.
 
 On a cluster, an array job splits a sweep: shard I of N (`--shard I/N`, by default the scheduler's array
 index in a SLURM array job) trains runs I, I + N, I + 2N, ... of the planned order; each shard is restartable
@@ -34,6 +36,7 @@ from typing import Any
 
 from hopper_mjx import files
 from hopper_mjx.config import (
+    MOVED_KEYS,
     SEED_MAX,
     ConfigError,
     TrainConfig,
@@ -136,7 +139,7 @@ def plan(path: str | Path) -> tuple[list[tuple[str, dict[str, Any], TrainConfig]
             raw = copy.deepcopy(base)
             try:
                 for key, value in overrides.items():
-                    _set(raw, key, value)
+                    _set(raw, MOVED_KEYS.get(key, key), value)
                 raw["seed"] = seed
                 cfg = from_dict(raw)
             except ConfigError as err:
@@ -154,13 +157,13 @@ def plan(path: str | Path) -> tuple[list[tuple[str, dict[str, Any], TrainConfig]
 
 def summarise(rows: list[dict[str, Any]], solved_success: float) -> dict[str, Any]:
     """Final and best evaluation, and episodes and wall-clock to the first solved evaluation."""
-    evals = [r for r in rows if "eval_mean_s" in r]
-    solved = next((r for r in evals if r["eval_success"] >= solved_success), None)
+    evals = [r for r in rows if "eval/mean_length_s" in r]
+    solved = next((r for r in evals if r["eval/success"] >= solved_success), None)
     return {
-        "final_eval_s": evals[-1]["eval_mean_s"] if evals else None,
-        "best_eval_s": max(r["eval_mean_s"] for r in evals) if evals else None,
+        "final_eval_s": evals[-1]["eval/mean_length_s"] if evals else None,
+        "best_eval_s": max(r["eval/mean_length_s"] for r in evals) if evals else None,
         "episodes_to_solve": solved["episodes"] if solved else None,
-        "wall_s_to_solve": round(solved["wall_s"], 1) if solved else None,
+        "wall_s_to_solve": round(solved["machine/wall_s"], 1) if solved else None,
         "episodes": rows[-1]["episodes"],
     }
 

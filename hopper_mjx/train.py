@@ -1,15 +1,20 @@
 """Training: the ARS loop (`iterate`, storage-free) and a run on disk around it (`train`).
 
 `iterate` yields one metrics row per ARS iteration, with the state after it; it evaluates the noiseless
-policy every `eval_every` iterations and stops at the iteration budget or when `stop_when_solved`
-consecutive evaluations met config.SOLVED_SUCCESS. `train` adds what a run on disk needs
-(`hopper_mjx.run_folder`): config and metrics files, orbax checkpoints, the best and final policies,
-resuming, and stopping cleanly on a signal.
+policy every `evaluation.every` iterations and stops at the iteration budget or when
+`evaluation.stop_when_solved` consecutive evaluations met config.SOLVED_SUCCESS. `train` adds what a
+run on disk needs (`hopper_mjx.run_folder`): config and metrics files, orbax checkpoints, the best and
+final policies, resuming, and stopping cleanly on a signal.
 
 Resuming restores the newest checkpoint that reads back whole, drops metric rows written after it, and
 continues: because all randomness flows from the checkpointed RNG state and the seed, the resumed run
-reproduces the uninterrupted one's metrics exactly (apart from the MACHINE_KEYS columns) on the same
+reproduces the uninterrupted one's metrics exactly (apart from the `machine/` columns) on the same
 device layout; on another (config.LAYOUT_KEYS may change on resume) it agrees to float32 rounding.
+
+A metrics row holds the counters `iteration` and `episodes` and three groups of keys: `training/`
+(the perturbed rollouts of the iteration), `eval/` (the noiseless policy, on evaluation iterations
+only) and `machine/` (timings, and the steps computed, which depend on the device layout: each device's
+loop stops on its own). Only the machine's may differ between identical runs.
 
 SIGINT (Ctrl-C) and SIGTERM (`kill`, a cluster's preemption) stop the run at the end of the iteration in
 progress, after writing a checkpoint and both policies (marked unfinished); `train` then raises
@@ -37,15 +42,14 @@ from hopper_mjx import config as config_lib
 from hopper_mjx import distributed
 from hopper_mjx.ars import ARS, ARSState
 from hopper_mjx.conditions import ConditionRanges
-from hopper_mjx.config import ARSConfig, TrainConfig
+from hopper_mjx.config import ARSConfig, PolicyConfig, TrainConfig
 from hopper_mjx.env import EnvParams, HopperEnv
 from hopper_mjx.policy import LinearPolicy
 from hopper_mjx.rollout import device_mesh, make_evaluator
 from hopper_mjx.run_folder import Row, RunError, RunFolder, read_metrics
 
-MACHINE_KEYS = ("wall_s", "iteration_s", "steps_per_s", "sim_steps_computed")
-"""Metric columns that measure the machine (timings) or the device layout (each device's loop stops on
-its own), not the learning: they may differ between identical runs."""
+MACHINE = "machine/"
+"""Prefix of the metric keys that measure the machine, not the learning (see the module docstring)."""
 
 
 class TrainingInterrupted(Exception):
@@ -84,17 +88,23 @@ def build(cfg: TrainConfig) -> tuple[HopperEnv, ARS, Callable[..., jax.Array]]:
     """Environment, ARS and evaluator for a config, built once per process: runs that differ only in
     seed or bookkeeping (a resume, a sweep's seeds, tests) then share the compiled iteration instead of
     paying XLA's compile time again."""
-    return _build(cfg.env, cfg.ars, cfg.conditions, cfg.num_devices)
+    chunk, devices = cfg.runtime.chunk_control_steps, cfg.runtime.num_devices
+    return _build(cfg.env, cfg.conditions, cfg.ars, cfg.policy, chunk, devices)
 
 
 @functools.cache
 def _build(
-    env_params: EnvParams, ars_cfg: ARSConfig, ranges: ConditionRanges, num_devices: int | str
+    env_params: EnvParams,
+    ranges: ConditionRanges,
+    ars_cfg: ARSConfig,
+    policy_cfg: PolicyConfig,
+    chunk_control_steps: int,
+    num_devices: int | str,
 ) -> tuple[HopperEnv, ARS, Callable[..., jax.Array]]:
     env = HopperEnv(env_params, vary_parameters=ranges.varies_parameters)
     mesh = device_mesh(None if num_devices == "all" else int(num_devices))
-    ars = ARS(env, ars_cfg, mesh, ranges)
-    return env, ars, make_evaluator(env, mesh, ars_cfg.chunk_control_steps)
+    ars = ARS(env, ars_cfg, mesh, ranges, policy_cfg, chunk_control_steps)
+    return env, ars, make_evaluator(env, mesh, chunk_control_steps)
 
 
 @jax.tree_util.register_dataclass
@@ -116,8 +126,8 @@ def start(ars: ARS, seed: int) -> TrainState:
 def solved_in_a_row(rows: list[Row]) -> int:
     """How many of the last evaluations in `rows` were solved in a row (a resumed run keeps counting)."""
     count = 0
-    for row in reversed([r for r in rows if "eval_success" in r]):
-        if row["eval_success"] < config_lib.SOLVED_SUCCESS:
+    for row in reversed([r for r in rows if "eval/success" in r]):
+        if row["eval/success"] < config_lib.SOLVED_SUCCESS:
             break
         count += 1
     return count
@@ -147,10 +157,11 @@ def iterate(
     evaluation draws its episodes' conditions from the config's ranges, as training does."""
     eval_key = jax.random.PRNGKey(cfg.seed + 1)
     draw_conditions = jax.jit(
-        lambda key: cfg.conditions.sample(key, cfg.eval_episodes, cfg.env.drop_height, env.dt)
+        lambda key: cfg.conditions.sample(key, cfg.evaluation.episodes, cfg.env.drop_height, env.dt)
     )
     first = int(train_state.state.iteration)
-    if 0 < cfg.stop_when_solved <= solved_evals:  # a resumed run that had already stopped
+    stop_when_solved = cfg.evaluation.stop_when_solved
+    if 0 < stop_when_solved <= solved_evals:  # a resumed run that had already stopped
         return
     for it in range(first, cfg.iterations):
         t0 = time.perf_counter()
@@ -160,31 +171,31 @@ def iterate(
         row: Row = {
             "iteration": it + 1,
             "episodes": int(state.episodes),
-            "sim_steps": int(m["sim_steps"]),
-            "sim_steps_computed": int(m["sim_steps_computed"]),
-            "mean_length_s": float(m["mean_length_s"]),
-            "max_length_s": float(m["max_length_s"]),
-            "sigma_returns": float(m["sigma_returns"]),
-            "diverged_episodes": int(m["diverged_episodes"]),
-            "update_skipped": bool(m["update_skipped"]),
+            "training/sim_steps": int(m["sim_steps"]),
+            "training/mean_length_s": float(m["mean_length_s"]),
+            "training/max_length_s": float(m["max_length_s"]),
+            "training/sigma_returns": float(m["sigma_returns"]),
+            "training/diverged_episodes": int(m["diverged_episodes"]),
+            "training/update_skipped": bool(m["update_skipped"]),
+            "machine/sim_steps_computed": int(m["sim_steps_computed"]),
         }
         train_state = dataclasses.replace(train_state, state=state)
         last, new_best = it + 1 == cfg.iterations, False
-        if (it + 1) % cfg.eval_every == 0 or last:
+        if (it + 1) % cfg.evaluation.every == 0 or last:
             policy = ars.policy(state)
             key = jax.random.fold_in(eval_key, it + 1)
             conditions = jax.device_get(draw_conditions(jax.random.fold_in(key, 1)))
             lengths = np.asarray(evaluate(policy, key, conditions))
-            row["eval_mean_s"] = float(lengths.mean() * env.dt)
-            row["eval_success"] = float((lengths >= cfg.env.horizon_steps).mean())
-            if row["eval_mean_s"] > float(train_state.best_score):
-                best_score = ars.replicate(jnp.asarray(row["eval_mean_s"]))
+            row["eval/mean_length_s"] = float(lengths.mean() * env.dt)
+            row["eval/success"] = float((lengths >= cfg.env.horizon_steps).mean())
+            if row["eval/mean_length_s"] > float(train_state.best_score):
+                best_score = ars.replicate(jnp.asarray(row["eval/mean_length_s"]))
                 train_state = dataclasses.replace(train_state, best=policy, best_score=best_score)
                 new_best = True
-            solved_evals = solved_evals + 1 if row["eval_success"] >= config_lib.SOLVED_SUCCESS else 0
-            last = last or 0 < cfg.stop_when_solved <= solved_evals
-        row["iteration_s"] = elapsed
-        row["steps_per_s"] = row["sim_steps"] / elapsed
+            solved_evals = solved_evals + 1 if row["eval/success"] >= config_lib.SOLVED_SUCCESS else 0
+            last = last or 0 < stop_when_solved <= solved_evals
+        row[MACHINE + "iteration_s"] = elapsed
+        row[MACHINE + "steps_per_s"] = row["training/sim_steps"] / elapsed
         yield Step(row, train_state, new_best, last)
         if last:
             return
@@ -233,17 +244,17 @@ def train(
         rows = [r for r in read_metrics(run.metrics_path) if r["iteration"] <= step]
     run.open_metrics(rows)
     run.open_checkpoints()
-    start_wall = time.perf_counter() - (rows[-1]["wall_s"] if rows else 0.0)
+    start_wall = time.perf_counter() - (rows[-1][MACHINE + "wall_s"] if rows else 0.0)
     try:
         with _stop_requests() as stop:
             for step in iterate(cfg, env, ars, evaluate, now, solved_in_a_row(rows)):
                 now, it = step.train_state, step.row["iteration"]
-                step.row["wall_s"] = time.perf_counter() - start_wall
+                step.row[MACHINE + "wall_s"] = time.perf_counter() - start_wall
                 run.append(step.row)
                 rows.append(step.row)
                 if step.new_best:
                     run.save_best(cfg, env, now.best, float(now.best_score))
-                if it % cfg.checkpoint_every == 0 or step.last:
+                if it % cfg.runtime.checkpoint_every == 0 or step.last:
                     run.save_checkpoint(it, now)
                 if progress is not None:
                     progress(step.row, cfg)

@@ -119,10 +119,10 @@ from hopper_mjx.train import build, train
         """\
 root = Path.cwd() if (Path.cwd() / "experiments").exists() else Path.cwd().parent
 quick = load(root / "experiments" / "configs" / "quick.json")
-cfg = dataclasses.replace(quick, iterations=ITERATIONS, eval_every=5)
+cfg = dataclasses.replace(quick, iterations=ITERATIONS)
 run = Path(tempfile.mkdtemp()) / "quick"
 rows = train(cfg, run)
-plt.plot([r["episodes"] for r in rows], [r["mean_length_s"] for r in rows])
+plt.plot([r["episodes"] for r in rows], [r["training/mean_length_s"] for r in rows])
 plt.xlabel("episodes")
 plt.ylabel("mean episode length (s)")
 """,

@@ -35,9 +35,9 @@ import pytest
 jax.config.update("jax_num_cpu_devices", 2)
 
 from hopper_mjx.conditions import Conditions  # noqa: E402
-from hopper_mjx.config import ARSConfig, TrainConfig  # noqa: E402
+from hopper_mjx.config import ARSConfig, EvaluationConfig, RuntimeConfig, TrainConfig  # noqa: E402
 from hopper_mjx.env import ACTION_SIZE, EnvParams, HopperEnv, State  # noqa: E402
-from hopper_mjx.train import MACHINE_KEYS, train  # noqa: E402
+from hopper_mjx.train import MACHINE, train  # noqa: E402
 
 with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
@@ -73,12 +73,10 @@ HORIZON_LEFT = 10
 TINY = TrainConfig(
     seed=3,
     iterations=4,
-    eval_every=2,
-    eval_episodes=2,
-    checkpoint_every=2,
-    num_devices=1,
     env=EnvParams(drop_height=0.05, horizon_steps=1000),
-    ars=ARSConfig(num_directions=2, top_directions=1, chunk_control_steps=50),
+    ars=ARSConfig(num_directions=2, top_directions=1),
+    evaluation=EvaluationConfig(every=2, episodes=2),
+    runtime=RuntimeConfig(num_devices=1, chunk_control_steps=50, checkpoint_every=2),
 )
 
 SMALL_PARAMS = EnvParams(control_frequency_hz=100.0, horizon_steps=50, start_tilt_deg=0.0, start_ang_vel=0.0)
@@ -304,8 +302,8 @@ def checkpoint_steps(run: Path) -> list[int]:
 
 
 def learning_columns(rows: list[dict]) -> list[dict]:
-    """Metric rows without the columns that measure the machine (MACHINE_KEYS)."""
-    return [{k: v for k, v in r.items() if k not in MACHINE_KEYS} for r in rows]
+    """Metric rows without the columns that measure the machine (`machine/`)."""
+    return [{k: v for k, v in r.items() if not k.startswith(MACHINE)} for r in rows]
 
 
 @pytest.fixture(scope="session")

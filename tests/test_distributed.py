@@ -16,14 +16,22 @@ import numpy as np
 import pytest
 from conftest import TINY, checkpoint_steps, learning_columns
 
-from hopper_mjx.config import to_dict
+from hopper_mjx.config import TrainConfig, to_dict
 from hopper_mjx.policy import load_policy
 from hopper_mjx.run_folder import read_metrics
 from hopper_mjx.train import train
 
 FAULT_RUNNER = str(Path(__file__).with_name("fault_runner.py"))
-TWO_PROCESSES = dataclasses.replace(TINY, num_devices="all", distributed=True)
-THREE_DEVICES = dataclasses.replace(TINY, num_devices=3)
+
+
+def _layout(num_devices: int | str, distributed: bool = False) -> TrainConfig:
+    """TINY on another device layout."""
+    runtime = dataclasses.replace(TINY.runtime, num_devices=num_devices, distributed=distributed)
+    return dataclasses.replace(TINY, runtime=runtime)
+
+
+TWO_PROCESSES = _layout("all", distributed=True)
+THREE_DEVICES = _layout(3)
 
 
 def _free_port() -> int:
@@ -80,7 +88,7 @@ def layouts(tmp_path_factory: pytest.TempPathFactory, uninterrupted) -> dict[str
             command = [sys.executable, FAULT_RUNNER, "TERM@iteration:3", *command[3:]]
         procs[f"two_processes_sigterm.{i}"] = _start(command, env)
     procs["three_devices"] = _start(_train_command(THREE_DEVICES, root, "three_devices"))
-    train(dataclasses.replace(TINY, num_devices=2), root / "two_devices")
+    train(_layout(2), root / "two_devices")
     for name, proc in procs.items():
         _, err = proc.communicate(timeout=900)
         (root / f"{name}.err").write_text(err)
@@ -116,7 +124,14 @@ def test_every_layout_gives_the_one_device_run(layouts, layout: str) -> None:
     conditions, latency history and noise stream (a larger loop carry, fused differently), 1.7e-3 of
     the two foot-velocity stds, 0.0375 m/s, while lengths, evaluations and W still agree as before.)"""
     (p, rows), (p1, rows1) = _run(layouts[layout]), _run(layouts["one_device"])
-    for key in ("sim_steps", "mean_length_s", "max_length_s", "eval_mean_s", "episodes", "diverged_episodes"):
+    for key in (
+        "training/sim_steps",
+        "training/mean_length_s",
+        "training/max_length_s",
+        "eval/mean_length_s",
+        "episodes",
+        "training/diverged_episodes",
+    ):
         assert [r.get(key) for r in rows] == [r.get(key) for r in rows1], key
     np.testing.assert_allclose(p.weights, p1.weights, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(p.mean, p1.mean, rtol=1e-4, atol=1e-6)
@@ -131,10 +146,10 @@ def test_a_two_process_run_resumes_in_one_process(layouts, tmp_path: Path) -> No
     shutil.copytree(layouts["two_processes"], run)
     shutil.rmtree(run / "checkpoints" / "4")
     (run / "policy_final.npz").unlink()
-    rows = train(dataclasses.replace(TINY, num_devices=2), run, resume=True)
+    rows = train(_layout(2), run, resume=True)
     assert [r["iteration"] for r in rows] == [1, 2, 3, 4]
     np.testing.assert_array_equal(_run(run)[0].weights, _run(layouts["two_processes"])[0].weights)
-    assert json.loads((run / "config.json").read_text())["distributed"] is False
+    assert json.loads((run / "config.json").read_text())["runtime"]["distributed"] is False
 
 
 def test_a_signal_to_one_process_stops_every_process_at_the_same_iteration(layouts, tmp_path: Path) -> None:
@@ -150,5 +165,5 @@ def test_a_signal_to_one_process_stops_every_process_at_the_same_iteration(layou
     ] == [1, 2, 3]
     copy = tmp_path / "run"
     shutil.copytree(run, copy)
-    train(dataclasses.replace(TINY, num_devices=2), copy, resume=True)
+    train(_layout(2), copy, resume=True)
     np.testing.assert_array_equal(_run(copy)[0].weights, _run(layouts["two_processes"])[0].weights)

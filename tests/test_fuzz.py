@@ -98,8 +98,8 @@ SCHEMA_KEYS = {".".join(p) for p in SCHEMA}
 _PLAUSIBLE = {
     "seed": st.integers(0, 2**32 - 1),
     "iterations": st.integers(1, 1000),
-    "eval_episodes": st.integers(1, 64),
-    "num_devices": st.sampled_from([1, 2, 3, "all"]),
+    "evaluation.episodes": st.integers(1, 64),
+    "runtime.num_devices": st.sampled_from([1, 2, 3, "all"]),
     "env.control_frequency_hz": st.sampled_from([1000.0, 500, 250.0, 100.0, 300.0, 2000.0, 1.0, 0.01]),
     "env.horizon_steps": st.integers(1, 30000),
     "env.leg_tilt_limit_deg": st.floats(0.0, 90.0),
@@ -110,8 +110,8 @@ _PLAUSIBLE = {
     "env.max_speed": st.floats(0.0, 1000.0),
     "ars.num_directions": st.integers(1, 64),
     "ars.top_directions": st.integers(1, 64),
-    "ars.action_scale": st.floats(0.0, 1e-3),
-    "ars.chunk_control_steps": st.integers(1, 200),
+    "policy.action_scale": st.floats(0.0, 1e-3),
+    "runtime.chunk_control_steps": st.integers(1, 200),
 }
 
 
@@ -299,8 +299,9 @@ def _env(params) -> HopperEnv:
 
 
 @functools.cache
-def _ars(env_params, ars_cfg, num_devices: int) -> ARS:
-    return ARS(_env(env_params), ars_cfg, device_mesh(num_devices))
+def _ars(env_params, ars_cfg, policy_cfg, chunk_control_steps: int, num_devices: int) -> ARS:
+    mesh = device_mesh(num_devices)
+    return ARS(_env(env_params), ars_cfg, mesh, policy=policy_cfg, chunk_control_steps=chunk_control_steps)
 
 
 def assert_runnable(cfg: TrainConfig) -> None:
@@ -308,22 +309,24 @@ def assert_runnable(cfg: TrainConfig) -> None:
     gives distinct 32-bit keys, floats survive float32, and the int32 counters and step sums do not
     overflow for any device count the config allows."""
     env = _env(cfg.env)
-    ars = _ars(cfg.env, cfg.ars, min(2, len(jax.devices())) if cfg.num_devices == "all" else 1)
+    runtime = cfg.runtime
+    devices = min(2, len(jax.devices())) if runtime.num_devices == "all" else 1
+    ars = _ars(cfg.env, cfg.ars, cfg.policy, runtime.chunk_control_steps, devices)
     for seed in (cfg.seed, cfg.seed + 1):  # training and evaluation keys
         assert np.asarray(jax.random.PRNGKey(seed)).tolist() == [0, seed]
     for path, value in _leaf_values(to_dict(cfg)):
         if isinstance(value, float):  # a normal float32: XLA on the CPU reads subnormals as zero
             assert value == 0 or np.finfo(np.float32).tiny <= abs(value) <= np.finfo(np.float32).max, path
     n = cfg.ars.num_directions
-    assert n <= MAX_DIRECTIONS and cfg.eval_episodes <= MAX_EVAL_EPISODES
-    assert cfg.num_devices == "all" or cfg.num_devices <= MAX_DEVICES
+    assert n <= MAX_DIRECTIONS and cfg.evaluation.episodes <= MAX_EVAL_EPISODES
+    assert runtime.num_devices == "all" or runtime.num_devices <= MAX_DEVICES
     assert cfg.iterations * 2 * n <= INT32_MAX  # ARSState.episodes
     assert cfg.env.horizon_steps <= INT32_MAX  # State.steps < horizon_steps
     assert env.action_repeat <= cfg.env.horizon_steps
     steps = -(-cfg.env.horizon_steps // env.action_repeat)  # whole control steps, then whole chunks
-    steps = -(-steps // cfg.ars.chunk_control_steps) * cfg.ars.chunk_control_steps
+    steps = -(-steps // runtime.chunk_control_steps) * runtime.chunk_control_steps
     assert steps == ars.max_control_steps
-    for devices in (1, 2, 3, MAX_DEVICES) if cfg.num_devices == "all" else (cfg.num_devices,):
+    for devices in (1, 2, 3, MAX_DEVICES) if runtime.num_devices == "all" else (runtime.num_devices,):
         assert steps * env.action_repeat * pad_to(2 * n, devices) <= INT32_MAX  # sim_steps_computed
     assert int(ars.init(cfg.seed).episodes) == 0
 
@@ -372,13 +375,13 @@ CONFIG_REGRESSIONS = [
     b'{"iterations": 40000000, "ars": {"num_directions": 32}}',  # episodes counter wraps around
     b'{"ars": {"num_directions": 65536, "top_directions": 1}, "env": {"horizon_steps": 20000}}',
     b'{"ars": {"num_directions": 1000000000, "top_directions": 1}}',  # absurd memory
-    b'{"eval_episodes": 1000000000}',
-    b'{"ars": {"chunk_control_steps": 2147483647}}',  # a chunk runs to its end: forever
+    b'{"evaluation": {"episodes": 1000000000}}',
+    b'{"runtime": {"chunk_control_steps": 2147483647}}',  # a chunk runs to its end: forever
     b'{"env": {"control_frequency_hz": 0.01}}',  # a 100000-step control period, longer than the episode
     b'{"env": {"control_frequency_hz": 1e-300}}',  # a period of 1e303 steps: lax.scan cannot run it
     # (Rejected here only because JAX already runs: in a fresh process the CLI asked XLA for that many
     # CPU devices, minutes and gigabytes.)
-    b'{"num_devices": 100000}',
+    b'{"runtime": {"num_devices": 100000}}',
     b'{"env": {"drop_height": 1e300}}',  # inf in float32
     b'{"ars": {"step_size": 1e-40}}',  # a float32 subnormal: `> 0` is False in a jitted function
 ]
@@ -598,10 +601,10 @@ def test_largest_accepted_config_traces():
     limit = {
         "seed": SEED_MAX,
         "iterations": INT32_MAX // 2,  # 2 episodes per iteration
-        "eval_episodes": 1,
-        "num_devices": 1,
+        "evaluation": {"episodes": 1},
+        "runtime": {"num_devices": 1, "chunk_control_steps": 1},
         "env": {"horizon_steps": INT32_MAX // 2},  # 2 rollouts of this many steps
-        "ars": {"num_directions": 1, "top_directions": 1, "chunk_control_steps": 1},
+        "ars": {"num_directions": 1, "top_directions": 1},
     }
     cfg = from_dict(limit)
     with pytest.raises(ConfigError, match=r"^ars\.num_directions: "):
@@ -615,6 +618,6 @@ def test_largest_accepted_config_traces():
     state = ars.init(cfg.seed)
     new_state, metrics = jax.eval_shape(ars.iteration, state)
     assert new_state.episodes.dtype == np.int32 and metrics["sim_steps"].dtype == np.int32
-    conditions = Conditions.nominal(cfg.env.drop_height, cfg.eval_episodes, np)
+    conditions = Conditions.nominal(cfg.env.drop_height, cfg.evaluation.episodes, np)
     lengths = jax.eval_shape(evaluate, ars.policy(state), jax.random.PRNGKey(cfg.seed + 1), conditions)
     assert lengths.shape == (1,)

@@ -11,12 +11,10 @@ from hopper_mjx.train import train
 # The task and algorithm of test_train's TINY run, so the compiled iteration is shared in one session.
 BASE = {
     "iterations": 2,
-    "eval_every": 2,
-    "eval_episodes": 2,
-    "checkpoint_every": 2,
-    "num_devices": 1,
     "env": {"drop_height": 0.05, "horizon_steps": 1000},
-    "ars": {"num_directions": 2, "top_directions": 1, "chunk_control_steps": 50},
+    "ars": {"num_directions": 2, "top_directions": 1},
+    "evaluation": {"every": 2, "episodes": 2},
+    "runtime": {"num_devices": 1, "chunk_control_steps": 50, "checkpoint_every": 2},
 }
 
 
@@ -120,3 +118,13 @@ def test_shard_comes_from_the_flag_else_the_array_job(spec, environ, expected):
 def test_bad_shard_is_a_config_error(spec):
     with pytest.raises(ConfigError, match="--shard"):
         parse_shard(spec, {})
+
+
+def test_an_override_in_the_layout_before_sets_the_key_at_its_new_place(tmp_path):
+    """A sweep file written before the config was grouped by concern plans the same runs, under the
+    same names, over a base in today's layout (which sets the new keys itself)."""
+    old = plan(_sweep(tmp_path, list=[{"ars.symmetric_policy": False, "eval_every": 1}]))[0]
+    new = plan(_sweep(tmp_path, list=[{"policy.symmetric": False, "evaluation.every": 1}]))[0]
+    assert [c for _, _, c in old] == [c for _, _, c in new]
+    assert old[0][2].policy.symmetric is False and old[0][2].evaluation.every == 1
+    assert old[0][0] == "ars.symmetric_policy=False,eval_every=1,seed=0"

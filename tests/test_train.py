@@ -12,15 +12,17 @@ from conftest import TINY, learning_columns
 
 from hopper_mjx import cli
 from hopper_mjx.conditions import Conditions
-from hopper_mjx.config import from_dict, to_dict
+from hopper_mjx.config import MOVED_KEYS, TrainConfig, from_dict, to_dict
 from hopper_mjx.config import load as load_config
 from hopper_mjx.env import HopperTask
+from hopper_mjx.plots import plot_learning_curve
 from hopper_mjx.policy import LinearPolicy, load_policy
-from hopper_mjx.run_folder import RunFolder, read_metrics
+from hopper_mjx.run_folder import RENAMED_METRICS, RunFolder, read_metrics
 from hopper_mjx.train import build, iterate, start, train
 
 QUICK = Path(__file__).resolve().parent.parent / "experiments" / "configs" / "quick.json"
 SHIPPED = Path(__file__).resolve().parent.parent / "policies" / "paper.npz"
+DATA = Path(__file__).resolve().parent / "data"
 
 
 def test_run_writes_its_outputs(uninterrupted):
@@ -32,7 +34,7 @@ def test_run_writes_its_outputs(uninterrupted):
     assert config == to_dict(TINY)
     assert policy.weights.shape == (8, 44) and np.any(np.asarray(policy.weights) != 0)
     assert (out / "policy_best.npz").exists() and (out / "learning_curve.png").stat().st_size > 1000
-    assert all(0 < r["mean_length_s"] < 1.0 for r in rows), rows
+    assert all(0 < r["training/mean_length_s"] < 1.0 for r in rows), rows
 
 
 def test_resume_reproduces_uninterrupted_run(uninterrupted, tmp_path):
@@ -65,8 +67,13 @@ def _write(path: Path, raw) -> str:
         ({"ars": {"top_directions": 64, "num_directions": 8}}, "ars.top_directions"),
         ({"env": {"control_frequency_hz": 300.0}}, "env.control_frequency_hz"),
         ({"env": {"horizon_steps": 1.5}}, "env.horizon_steps: expected int"),
-        ({"ars": {"normalize_observations": 1}}, "ars.normalize_observations: expected bool"),
-        ({"num_devices": "some"}, "num_devices"),
+        ({"policy": {"normalize_observations": 1}}, "policy.normalize_observations: expected bool"),
+        ({"runtime": {"num_devices": "some"}}, "runtime.num_devices"),
+        ({"ars": {"action_scale": -1.0}}, "policy.action_scale"),
+        (
+            {"ars": {"action_scale": 0.01}, "policy": {"action_scale": 0.01}},
+            "ars.action_scale: this key moved to policy.action_scale, which the config also sets",
+        ),
         ({"env": []}, "env: expected a JSON object"),
         ({"ars": {"reward_shift": 0.5}}, "ars.reward_shift: this option was removed"),
         ({"ars": {"curriculum_start_height": 0.2}}, "ars.curriculum_start_height: this option was removed"),
@@ -82,13 +89,37 @@ def test_bad_config_exits_2_naming_the_key_and_writes_nothing(tmp_path, capsys, 
     assert not out.exists()
 
 
-def test_configs_stored_before_the_removed_options_still_load():
-    """The shipped policy's config names the removed options at their no-op values: it loads, and
-    equals the same config without them."""
-    _, stored = load_policy(SHIPPED)
+def test_configs_stored_before_still_load_with_the_same_meaning():
+    """The shipped paper policy's config as first written (tests/data): the flat layout, before the
+    grouping by concern, and the removed options at their no-op values. It loads; every moved key is
+    at its new place with its old value; the removed options are dropped; and it is today's shipped
+    config of that policy exactly."""
+    stored = json.loads((DATA / "config_before_grouping.json").read_text())
+    cfg = from_dict(stored)
     assert stored["ars"]["reward_shift"] == 0.0 and "curriculum_increment" in stored["ars"]
-    trimmed = {**stored, "ars": {k: v for k, v in stored["ars"].items() if k in to_dict(TINY)["ars"]}}
-    assert from_dict(stored) == from_dict(trimmed)
+    for old, new in MOVED_KEYS.items():
+        *section, leaf = old.split(".")
+        value = (stored[section[0]] if section else stored)[leaf]
+        new_section, new_leaf = new.split(".")
+        assert getattr(getattr(cfg, new_section), new_leaf) == value, old
+    _, shipped = load_policy(SHIPPED)
+    assert set(shipped) == {f.name for f in dataclasses.fields(TrainConfig)}
+    assert from_dict(shipped) == cfg == from_dict(to_dict(cfg))
+
+
+def test_metrics_stored_before_read_back_under_todays_keys(tmp_path):
+    """Two rows of a metrics file written before the keys were grouped (one with an evaluation): every
+    key reads back under its new name with its value, and the learning curve draws from them."""
+    path = DATA / "metrics_before_grouping.jsonl"
+    old = [json.loads(line) for line in path.read_text().splitlines()]
+    rows = read_metrics(path)
+    for before, after in zip(old, rows, strict=True):
+        assert set(after) == {RENAMED_METRICS.get(k, k) for k in before}
+        assert all(after[RENAMED_METRICS.get(k, k)] == v for k, v in before.items())
+    assert rows[0]["eval/success"] == 0.4 and rows[1]["machine/wall_s"] == old[1]["wall_s"]
+    assert all("/" in k for k in rows[0] if k not in ("iteration", "episodes"))
+    plot_learning_curve([rows], tmp_path / "curve.png", 20.0)
+    assert (tmp_path / "curve.png").stat().st_size > 0
 
 
 def test_unreadable_config_exits_2(tmp_path, capsys):
@@ -113,7 +144,13 @@ def test_existing_run_is_not_overwritten_without_a_flag(uninterrupted, tmp_path,
 def test_short_hopper_run_beats_the_zero_policy(tmp_path):
     """15 iterations of quick.json (480 episodes from the 1 m drop) lengthen the evaluated episodes
     by at least 40% over the do-nothing policy on the same 10 seeded starts."""
-    cfg = dataclasses.replace(load_config(QUICK), iterations=15, eval_every=15, checkpoint_every=15)
+    quick = load_config(QUICK)
+    cfg = dataclasses.replace(
+        quick,
+        iterations=15,
+        evaluation=dataclasses.replace(quick.evaluation, every=15),
+        runtime=dataclasses.replace(quick.runtime, checkpoint_every=15),
+    )
     train(cfg, tmp_path)
     env, _, evaluate = build(cfg)
     policy, _ = load_policy(tmp_path / "policy_final.npz")
