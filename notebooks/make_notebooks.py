@@ -119,7 +119,9 @@ from hopper_mjx.train import build, train
         """\
 root = Path.cwd() if (Path.cwd() / "experiments").exists() else Path.cwd().parent
 quick = load(root / "experiments" / "configs" / "quick.json")
-cfg = dataclasses.replace(quick, iterations=ITERATIONS)
+# Training evaluates EVAL_EPISODES too, so the evaluation below reuses its compiled program.
+evaluation = dataclasses.replace(quick.evaluation, episodes=EVAL_EPISODES)
+cfg = dataclasses.replace(quick, iterations=ITERATIONS, evaluation=evaluation)
 run = Path(tempfile.mkdtemp()) / "quick"
 rows = train(cfg, run)
 plt.plot([r["episodes"] for r in rows], [r["training/mean_length_s"] for r in rows])

@@ -59,44 +59,54 @@ def _same_run(run: Path, rows: list[dict], reference: tuple[Path, list[dict]]) -
     )
 
 
+CACHE_AFTER_FIRST = "cache_after_first.txt"
+
+
 @pytest.fixture(scope="module")
 def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, int, str]]:
-    """Each CRASHES moment hit in its own `hopper-mjx train` process of TINY, the processes side by side:
-    name -> (run folder, exit code, stderr). Their compilation cache is root/xla."""
+    """Each CRASHES moment hit in its own `hopper-mjx train` process of TINY: name -> (run folder, exit
+    code, stderr). They share the compilation cache root/xla: the first process runs alone and fills
+    it (its entries are listed in root/CACHE_AFTER_FIRST), then the others run side by side from it."""
     root = tmp_path_factory.mktemp("crashes")
     config = _config_file(root)
-    procs = {
-        name: subprocess.Popen(
-            [
-                sys.executable,
-                str(RUNNER),
-                moment,
-                "train",
-                "--config",
-                str(config),
-                "--out",
-                str(root / name),
-            ],
+
+    def launch(name: str) -> subprocess.Popen:
+        command = [sys.executable, str(RUNNER), CRASHES[name], "train", "--config", str(config)]
+        return subprocess.Popen(
+            [*command, "--out", str(root / name)],
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
             env={**os.environ, cli.CACHE_ENV: str(root / "xla")},
         )
-        for name, moment in CRASHES.items()
-    }
+
+    first, *others = CRASHES
     results = {}
-    for name, proc in procs.items():
+
+    def finish(name: str, proc: subprocess.Popen) -> None:
         _, err = proc.communicate(timeout=900)
         results[name] = (root / name, proc.returncode, err)
+
+    finish(first, launch(first))
+    (root / CACHE_AFTER_FIRST).write_text("\n".join(sorted(e.name for e in (root / "xla").iterdir())))
+    for name, proc in [(name, launch(name)) for name in others]:
+        finish(name, proc)
     return results
 
 
 def test_cli_runs_keep_their_compiled_programs_in_the_cache_folder(crashed) -> None:
-    """The CLI's persistent compilation cache: a second run of the same shapes loads the iteration and
-    the evaluation instead of compiling them."""
+    """The CLI's persistent compilation cache: the first run of TINY writes its iteration and
+    evaluation there, and the three runs of the same shapes after it load them instead of compiling
+    them again (they add no entry for either)."""
     root = next(iter(crashed.values()))[0].parent
-    names = {entry.name.split("-")[0] for entry in (root / "xla").iterdir()}
-    assert {"jit__iteration", "jit_evaluate"} <= names
+    after_first = set((root / CACHE_AFTER_FIRST).read_text().split())
+    programs = {
+        entry.name
+        for entry in (root / "xla").iterdir()
+        if entry.name.startswith(("jit__iteration", "jit_evaluate"))
+    }
+    assert {name.split("-")[0] for name in after_first} >= {"jit__iteration", "jit_evaluate"}
+    assert programs <= after_first, programs - after_first
 
 
 @pytest.mark.parametrize(
