@@ -6,11 +6,12 @@ a push on the frame, model parameters, sensor noise and latency, and the 10-minu
 beside the first policy only (it acts on the true state and does not depend on the policy). Every
 condition sees the same seeds on both engines; success (the whole 20 s horizon, or 10 minutes) comes
 with its 95% Wilson interval. `--out/robustness.md` is then read back from the CSVs, one row per
-condition, so `--engines` with no engine rebuilds it from results already there.
+condition, so `--engines` with no engine rebuilds it from results already there, and `--no-lqr`
+re-evaluates a policy while keeping the LQR's results of an earlier run.
 
 Usage: python experiments/robustness.py [--policies policies/paper.npz policies/robust.npz]
        [--out results/robustness] [--episodes 100] [--long-episodes 20] [--seed 0]
-       [--engines mjx native] [--experiments heights frequency push parameters sensors long]
+       [--engines mjx native] [--experiments heights frequency push parameters sensors long] [--no-lqr]
 """
 
 from __future__ import annotations
@@ -88,6 +89,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--engines", nargs="*", choices=("mjx", "native"), default=("mjx", "native"))
     parser.add_argument("--experiments", nargs="+", choices=(*SWEEPS, "long"), default=(*SWEEPS, "long"))
+    parser.add_argument("--no-lqr", action="store_true", help="evaluate the policies only")
     args = parser.parse_args()
 
     import jax
@@ -116,7 +118,8 @@ def main() -> None:
                     evaluator = ev.build_evaluator(long, engine)
                     ev.run_experiment("long", evaluator, policy, folder, args.long_episodes, args.seed)
                 else:
-                    controllers = ("policy", "lqr") if i == 0 and experiment != "sensors" else ("policy",)
+                    lqr = i == 0 and experiment != "sensors" and not args.no_lqr
+                    controllers = ("policy", "lqr") if lqr else ("policy",)
                     run = ev.EXPERIMENTS[experiment].run
                     run(
                         ev.build_evaluator(params, engine),
