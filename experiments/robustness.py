@@ -3,11 +3,11 @@
 For each policy file and engine, the experiments of `hopper-mjx evaluate` run into
 `--out/<policy>/<engine>/<experiment>/` (figures, CSV, JSON): drop heights, control rate (target held),
 a push on the frame, model parameters, sensor noise and latency, and the 10-minute stand. The LQR runs
-beside the first policy only (it acts on the true state and does not depend on the policy). Every
+beside the first policy only (it acts on the true state and does not depend on the policy), or beside
+none with `--no-lqr`; the table takes each LQR cell from the first policy folder that has it. Every
 condition sees the same seeds on both engines; success (the whole 20 s horizon, or 10 minutes) comes
 with its 95% Wilson interval. `--out/robustness.md` is then read back from the CSVs, one row per
-condition, so `--engines` with no engine rebuilds it from results already there, and `--no-lqr`
-re-evaluates a policy while keeping the LQR's results of an earlier run.
+condition, so `--engines` with no engine rebuilds it from results already there.
 
 Usage: python experiments/robustness.py [--policies policies/paper.npz policies/robust.npz]
        [--out results/robustness] [--episodes 100] [--long-episodes 20] [--seed 0]
@@ -63,13 +63,13 @@ def _read(folder: Path, experiment: str) -> dict[str, dict[str, str]]:
 def write_table(out: Path, policies: list[str], engines: tuple[str, ...]) -> str:
     """The markdown table of every result under `out`, columns policy x engine then the LQR's."""
     columns: dict[str, dict[str, str]] = {}
-    for i, name in enumerate(policies):
+    for name in policies:
         for engine in engines:
             for experiment in (*SWEEPS, "long"):
                 found = _read(out / name / engine / experiment, experiment)
                 columns.setdefault(f"{name} ({engine})", {}).update(found.get("policy", {}))
-                if i == 0:
-                    columns.setdefault(f"LQR ({engine})", {}).update(found.get("lqr", {}))
+                lqr = columns.setdefault(f"LQR ({engine})", {})
+                lqr.update({k: v for k, v in found.get("lqr", {}).items() if k not in lqr})
     rows = list(dict.fromkeys(label for column in columns.values() for label in column))
     names = [c for c in columns if columns[c]]
     lines = ["| condition | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
