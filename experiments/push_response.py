@@ -1,7 +1,7 @@
 """How a policy answers a push on the frame, and where that answer runs out: traces and a table.
 
 Each policy stands the task's drop; at `--push-time` s a horizontal push of each impulse (N s, over
-`conditions.push`'s 0.1 s, as `hopper-mjx evaluate --experiment push` gives it) hits the frame's centre
+the 0.1 s `PUSH_DURATION_S` of `hopper-mjx evaluate --experiment push`) hits the frame's centre
 of mass, from each of `--directions` evenly spaced directions. Per impulse the table gives how many
 directions stood `--after` s more, the peak frame-edge elevation (the 40 deg termination limit) and
 leg tilt, how long the motor of the cable the policy shortens most ran at its full speed (its
@@ -9,7 +9,7 @@ leg tilt, how long the motor of the cable the policy shortens most ran at its fu
 floor is 1 mm). The figure shows one direction's traces around the push, one column per policy.
 
 Usage: python experiments/push_response.py [--policies policies/robust.npz]
-       [--impulses 1 1.5 1.75 2 2.5] [--out docs/results/push_response.png]
+       [--impulses 1 1.5 1.75 2 2.5] [--engine mjx] [--seed 0] [--out docs/results/push_response.png]
 """
 
 from __future__ import annotations
@@ -17,27 +17,29 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import jax
 import matplotlib
 import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from hopper_mjx import evaluate as ev
 from hopper_mjx.conditions import Conditions, push
 from hopper_mjx.config import from_dict
-from hopper_mjx.env import HopperEnv
 from hopper_mjx.policy import load_policy
 
-PUSH_DURATION_S = 0.1
 FULL_SPEED = 0.98  # a motor within 2% of its speed limit counts as running at full speed
 
 
-def traces(path: str, impulses: list[float], directions: int, push_s: float, after_s: float) -> dict:
-    """Per (impulse, direction) row and control step: leg tilt, frame-edge elevation (rad), rest
-    lengths (m) and whether the episode has ended; plus the env that ran them."""
+def traces(
+    path: str, impulses: list[float], directions: int, push_s: float, after_s: float, engine: str, seed: int
+) -> dict:
+    """Per (impulse, direction) episode and control step (`trace`, recorded every step from the start):
+    leg tilt and frame-edge elevation (deg), rest lengths (m) and whether the episode is still up;
+    plus the env that ran them."""
     policy, raw = load_policy(path)
-    env = HopperEnv(from_dict(raw).env)
+    evaluator = ev.build_evaluator(from_dict(raw).env, engine)
+    env = evaluator.env
     angles = np.linspace(0.0, 2 * np.pi, directions, endpoint=False)
     n = len(impulses) * directions
     conditions = push(
@@ -45,32 +47,23 @@ def traces(path: str, impulses: list[float], directions: int, push_s: float, aft
         np.repeat(impulses, directions),
         np.full(n, push_s),
         np.tile(angles, len(impulses)),
-        PUSH_DURATION_S,
+        ev.PUSH_DURATION_S,
         env.dt,
     )
     steps = round((push_s + after_s) / (env.dt * env.action_repeat))
-
-    @jax.jit
-    def run(conditions: Conditions):
-        def episode(c: Conditions):
-            def body(state, _):
-                state = env.step(state, policy(state.obs))
-                leg, frame, _ = env.angles(state.data.qpos)
-                return state, (leg, frame, state.data.act, state.done)
-
-            return jax.lax.scan(body, env.reset(jax.random.PRNGKey(0), c), None, steps)[1]
-
-        return jax.vmap(episode)(conditions)
-
-    leg, frame, act, done = (np.asarray(x) for x in jax.device_get(run(conditions)))
-    shape = (len(impulses), directions, steps)
+    lengths, records = evaluator.trace(policy, n, seed, 1, steps, conditions)
+    t = np.arange(steps + 1) * env.dt * env.action_repeat
+    # The trace ends with its last record, so an episode up until then has that length: it stood
+    # (one that fell at the very last step would read the same). Else the record where it fell is out.
+    stood = lengths >= t[-1]
+    shape = (len(impulses), directions, steps + 1)
     return {
         "env": env,
-        "leg": leg.reshape(shape),
-        "frame": frame.reshape(shape),
-        "act": act.reshape(*shape, -1),
-        "done": done.reshape(shape),
-        "t": np.arange(1, steps + 1) * env.dt * env.action_repeat,
+        "leg": records["leg_tilt_deg"].reshape(shape),
+        "frame": records["frame_tilt_deg"].reshape(shape),
+        "act": records["act"].reshape(*shape, -1),
+        "alive": ((t[None, :] < lengths[:, None]) | stood[:, None]).reshape(shape),
+        "t": t,
     }
 
 
@@ -81,7 +74,7 @@ def table(name: str, run: dict, impulses: list[float], push_s: float) -> list[st
     speed_limit = float(env.mj_model.actuator_ctrlrange[0, 1])
     rows = []
     for i, impulse in enumerate(impulses):
-        alive = ~run["done"][i] & after
+        alive = run["alive"][i] & after
         frame = np.where(alive, run["frame"][i], 0.0).max(1)
         leg = np.where(alive, run["leg"][i], 0.0).max(1)
         act = run["act"][i]  # (direction, step, cable)
@@ -91,10 +84,10 @@ def table(name: str, run: dict, impulses: list[float], push_s: float) -> list[st
         speed = np.abs(np.diff(lead_act, axis=1, prepend=lead_act[:, :1])) / (t[1] - t[0])
         full_s = ((speed >= FULL_SPEED * speed_limit) & alive).sum(1) * (t[1] - t[0])
         shortest = np.where(alive, lead_act, np.inf).min(1)
-        stood = int((~run["done"][i][:, -1]).sum())
+        stood = int(run["alive"][i][:, -1].sum())
         rows.append(
-            f"| {name} | {impulse:g} | {stood}/{len(frame)} | {np.degrees(np.median(frame)):.1f} | "
-            f"{np.degrees(np.median(leg)):.1f} | {np.median(full_s):.3f} | {100 * np.median(shortest):.2f} |"
+            f"| {name} | {impulse:g} | {stood}/{len(frame)} | {np.median(frame):.1f} | "
+            f"{np.median(leg):.1f} | {np.median(full_s):.3f} | {100 * np.median(shortest):.2f} |"
         )
     return rows
 
@@ -105,12 +98,12 @@ def figure(runs: dict[str, dict], impulses: list[float], push_s: float, out: Pat
         t = run["t"]
         window = (t >= push_s - 0.2) & (t <= push_s + 1.5)
         for i, impulse in enumerate(impulses):
-            alive = ~run["done"][i, 0]
+            alive = run["alive"][i, 0]
             act = run["act"][i, 0]
             lead = np.argmax(act[np.argmax(t >= push_s)] - np.where(alive[:, None], act, np.inf).min(0))
             for ax, y in zip(
                 axes[:, col],
-                (np.degrees(run["frame"][i, 0]), np.degrees(run["leg"][i, 0]), 100 * act[:, lead]),
+                (run["frame"][i, 0], run["leg"][i, 0], 100 * act[:, lead]),
                 strict=True,
             ):
                 ax.plot(t[window], np.where(alive, y, np.nan)[window], label=f"{impulse:g} N s")
@@ -136,13 +129,13 @@ def main() -> None:
     parser.add_argument("--directions", type=int, default=8)
     parser.add_argument("--push-time", type=float, default=5.0)
     parser.add_argument("--after", type=float, default=2.0)
+    parser.add_argument("--engine", choices=("mjx", "native"), default="mjx")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the episodes' starts")
     parser.add_argument("--out", default="docs/results/push_response.png")
     args = parser.parse_args()
 
-    runs = {
-        Path(p).stem: traces(p, args.impulses, args.directions, args.push_time, args.after)
-        for p in args.policies
-    }
+    settings = (args.impulses, args.directions, args.push_time, args.after, args.engine, args.seed)
+    runs = {Path(p).stem: traces(p, *settings) for p in args.policies}
     lines = [
         "| policy | impulse (N s) | stood | peak frame-edge elevation (deg) | peak leg tilt (deg) | "
         "lead motor at full speed (s) | shortest rest length (cm) |",

@@ -272,14 +272,22 @@ class NativeEvaluator:
         return steps.reshape(c, episodes) * self.env.dt
 
     def trace(
-        self, policy: LinearPolicy, episodes: int, seed: int, every: int, count: int
+        self,
+        policy: LinearPolicy,
+        episodes: int,
+        seed: int,
+        every: int,
+        count: int,
+        conditions: Conditions | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """As `Evaluator.trace`: episodes from the task's drop height, recorded every `every` steps."""
+        """As `Evaluator.trace`: episodes under `conditions` (one row each; default the task's),
+        recorded every `every` steps."""
         rngs = jax.random.split(jax.random.PRNGKey(seed), episodes)
-        nominal = Conditions.nominal(self.env.params.drop_height, episodes, np)
-        qpos, qvel = self.starts(rngs, nominal)
+        if conditions is None:
+            conditions = Conditions.nominal(self.env.params.drop_height, episodes, np)
+        qpos, qvel = self.starts(rngs, conditions)
         specs = [
-            EpisodeSpec(qpos[i], qvel[i], "policy", nominal.row(i), every=every, count=count)
+            EpisodeSpec(qpos[i], qvel[i], "policy", conditions.row(i), every=every, count=count)
             for i in range(episodes)
         ]
         results = self._map(policy, specs)

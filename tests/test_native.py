@@ -63,3 +63,18 @@ def test_native_and_mjx_evaluators_give_the_same_episodes() -> None:
         b = native_ev.lengths_s(policy, controller, conditions, 4, seed=0)
         np.testing.assert_allclose(a, b, atol=2e-3)
         assert len(np.unique(a)) >= 3  # the episodes differ from each other: the match is not trivial
+
+
+def test_both_engines_trace_each_episode_under_its_own_conditions() -> None:
+    """`trace` with one row of conditions per episode (two drop heights): each episode starts at its
+    own height, 0.15 m apart, and both engines record the same start."""
+    params = EnvParams(horizon_steps=300, start_tilt_deg=0.0, start_ang_vel=0.0)
+    conditions = ev.Conditions.grid(params.drop_height, 2, drop_height=[0.05, 0.2])
+    starts = []
+    for engine in ("mjx", "native"):
+        evaluator = ev.build_evaluator(params, engine)
+        _, records = evaluator.trace(LinearPolicy.zero(), 2, 0, 50, 3, conditions)
+        centre_z = records["qpos"][:, 0, evaluator.env.leg_qadr + 2]
+        assert centre_z[1] - centre_z[0] == pytest.approx(0.15, abs=1e-6), engine
+        starts.append(records["qpos"][:, 0])
+    np.testing.assert_allclose(starts[0], starts[1], atol=1e-6)

@@ -101,11 +101,17 @@ class Evaluator:
         return np.asarray(steps).reshape(c, episodes) * self.env.dt
 
     def trace(
-        self, policy: LinearPolicy, episodes: int, seed: int, every: int, count: int
+        self,
+        policy: LinearPolicy,
+        episodes: int,
+        seed: int,
+        every: int,
+        count: int,
+        conditions: Conditions | None = None,
     ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """The policy's episodes under the task's conditions, recorded every `every` control steps:
-        (lengths in s, records of leg and frame tilt (deg), observation, qpos and rest lengths, each of
-        shape (episode, count + 1, ...))."""
+        """The policy's episodes under `conditions` (one row each; default the task's), recorded every
+        `every` control steps: (lengths in s, records of leg and frame tilt (deg), observation, qpos
+        and rest lengths, each of shape (episode, count + 1, ...))."""
         key = (every, count)
         if key not in self._traces:
             self._traces[key] = jax.jit(
@@ -113,7 +119,8 @@ class Evaluator:
                     self.mesh, self.env, self.act, rows, rngs, conditions, self._probe, every, count
                 )
             )
-        conditions = Conditions.nominal(self.env.params.drop_height, episodes, np)
+        if conditions is None:
+            conditions = Conditions.nominal(self.env.params.drop_height, episodes, np)
         steps, records = self._traces[key](
             self.rows(policy, "policy", episodes),
             jax.random.split(jax.random.PRNGKey(seed), episodes),
