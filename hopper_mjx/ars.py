@@ -165,9 +165,13 @@ class ARS:
         starts = jax.random.split(k_start, n)
         # Drawn from a key folded off the starts' key, so that the task's own ranges leave every
         # other draw as it was before conditions existed.
-        fraction = self.ranges.fraction(state.iteration)
         conditions = self.ranges.sample(
-            jax.random.fold_in(k_start, 1), n, self.env.params.drop_height, self.env.dt, fraction
+            jax.random.fold_in(k_start, 1),
+            n,
+            self.env.params.drop_height,
+            self.env.dt,
+            self.ranges.fraction(state.iteration),
+            self.ranges.push_fraction(state.iteration),
         )
         both = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x]), conditions)
         return rng, deltas, weights, jnp.concatenate([starts, starts]), both

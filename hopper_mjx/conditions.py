@@ -197,9 +197,11 @@ class ConditionRanges:
     written. `drop_height_m` None keeps the env's `drop_height`. A ramp (a curriculum; `sample`'s
     `fraction`) trains on the task's own conditions until `ramp_start_iteration`, then widens the
     draws linearly to the full ranges over `ramp_iterations`; evaluations always draw from the
-    full ranges. A rollout is pushed with probability `push_probability`, once, with an impulse
-    uniform in `push_impulse_n_s` (N s) spread evenly over `push_duration_s`, starting at a time
-    uniform in `push_time_s`, in a uniformly drawn horizontal direction.
+    full ranges. `push_ramp` [start iteration, iterations] gives the push's force a ramp of its own
+    (None: the same ramp), so that a curriculum can teach pushes before the other conditions. A
+    rollout is pushed with probability `push_probability`, once, with an impulse uniform in
+    `push_impulse_n_s` (N s) spread evenly over `push_duration_s`, starting at a time uniform in
+    `push_time_s`, in a uniformly drawn horizontal direction.
     """
 
     drop_height_m: tuple[float, float] | None = None
@@ -220,6 +222,7 @@ class ConditionRanges:
     latency_steps: tuple[int, int] = (0, 0)
     ramp_start_iteration: int = 0
     ramp_iterations: int = 0
+    push_ramp: tuple[int, int] | None = None
 
     def validate(self) -> None:
         if self.drop_height_m is not None:
@@ -240,24 +243,39 @@ class ConditionRanges:
         for name in ("ramp_start_iteration", "ramp_iterations"):
             if not 0 <= getattr(self, name) <= 1_000_000:
                 raise ValueError(f"{name}: {getattr(self, name)!r} must be in [0, 1000000]")
+        if self.push_ramp is not None and not all(0 <= v <= 1_000_000 for v in self.push_ramp):
+            raise ValueError(
+                f"push_ramp: {list(self.push_ramp)!r} must be [start, iterations], each in [0, 1000000]"
+            )
 
     def fraction(self, iteration: jax.Array) -> jax.Array:
         """How far training's draws reach into the ranges at `iteration`: 0 (the task's own
         conditions) before `ramp_start_iteration`, then linearly up to 1 over `ramp_iterations`."""
-        if self.ramp_start_iteration == 0 and self.ramp_iterations == 0:
-            return jnp.ones(())
-        return jnp.clip((iteration - self.ramp_start_iteration) / max(self.ramp_iterations, 1), 0.0, 1.0)
+        return _ramp(iteration, self.ramp_start_iteration, self.ramp_iterations)
+
+    def push_fraction(self, iteration: jax.Array) -> jax.Array:
+        """`fraction` for the push's force: its own ramp where `push_ramp` gives one."""
+        if self.push_ramp is None:
+            return self.fraction(iteration)
+        return _ramp(iteration, *self.push_ramp)
 
     @property
     def varies_parameters(self) -> bool:
         return any(getattr(self, name) != (1.0, 1.0) for name in SCALE_FIELDS)
 
     def sample(
-        self, rng: jax.Array, n: int, drop_height: float, dt: float, fraction: jax.Array | float = 1.0
+        self,
+        rng: jax.Array,
+        n: int,
+        drop_height: float,
+        dt: float,
+        fraction: jax.Array | float = 1.0,
+        push_fraction: jax.Array | float | None = None,
     ) -> Conditions:
         """n rows drawn from these ranges; `drop_height` stands in for `drop_height_m` None and `dt`
         (the simulation step, s) turns push times into steps. `fraction` < 1 (a ramp) moves every
-        draw that far from the task's own value toward it (whole numbers rounded): 0 is the task."""
+        draw that far from the task's own value toward it (whole numbers rounded): 0 is the task;
+        `push_fraction` does so for the push's force (None: `fraction`)."""
         keys = iter(jax.random.split(rng, 20))
 
         def uniform(bounds: tuple[float, float]) -> jax.Array:
@@ -287,13 +305,25 @@ class ConditionRanges:
         )
         nominal = Conditions.nominal(drop_height, n)
 
-        def toward(task: jax.Array, value: jax.Array) -> jax.Array:
-            moved = task + fraction * (value - task)
+        def toward(task: jax.Array, value: jax.Array, how_far: jax.Array | float = fraction) -> jax.Array:
+            moved = task + how_far * (value - task)
             moved = jnp.round(moved).astype(value.dtype) if value.dtype == jnp.int32 else moved
-            return jnp.where(jnp.asarray(fraction) >= 1.0, value, moved)
+            return jnp.where(jnp.asarray(how_far) >= 1.0, value, moved)
 
         moved = jax.tree_util.tree_map(toward, nominal, drawn)
-        return moved.replace(push_start_step=drawn.push_start_step, push_end_step=drawn.push_end_step)
+        push_how_far = fraction if push_fraction is None else push_fraction
+        return moved.replace(
+            push_start_step=drawn.push_start_step,
+            push_end_step=drawn.push_end_step,
+            push_force=toward(nominal.push_force, drawn.push_force, push_how_far),
+        )
+
+
+def _ramp(iteration: jax.Array, start: int, iterations: int) -> jax.Array:
+    """0 before `start`, then linearly up to 1 over `iterations` (1 throughout with no ramp at all)."""
+    if start == 0 and iterations == 0:
+        return jnp.ones(())
+    return jnp.clip((iteration - start) / max(iterations, 1), 0.0, 1.0)
 
 
 def _push_fields(impulse_n_s: Any, start_s: Any, angle: Any, duration_s: float, dt: float, xp: Any) -> tuple:

@@ -159,6 +159,24 @@ def test_ars_draws_conditions_per_direction_within_the_ranges() -> None:
     full = jax.device_get(ranges.sample(jax.random.PRNGKey(1), 64, 1.0, 1e-3, 1.0))
     np.testing.assert_allclose(half.drop_height - 1.0, 0.5 * (full.drop_height - 1.0), atol=1e-6)
     np.testing.assert_array_equal(half.hold, np.round(1 + 0.5 * (full.hold - 1)))
+    # A push ramp of its own: pushes at full force while the rest is still the task, and the reverse.
+    pushes_first = dataclasses.replace(ranges, ramp_iterations=10, push_ramp=(0, 0))
+    assert float(pushes_first.fraction(0)) == 0.0 and float(pushes_first.push_fraction(0)) == 1.0
+    assert float(dataclasses.replace(ranges, push_ramp=(40, 20)).push_fraction(50)) == 0.5
+    ramped = ARS(env, ARSConfig(num_directions=4, top_directions=4), device_mesh(1), pushes_first)
+    first = jax.device_get(jax.jit(ramped.perturbations)(ramped.init(0))[4])
+    assert np.abs(first.push_force).max() > 0
+    jax.tree_util.tree_map(
+        np.testing.assert_array_equal,
+        first.replace(push_start_step=0, push_end_step=0, push_force=0),
+        Conditions.nominal(1.0, 8, np).replace(push_start_step=0, push_end_step=0, push_force=0),
+    )
+    only_push = jax.device_get(ranges.sample(jax.random.PRNGKey(1), 64, 1.0, 1e-3, 0.0, 1.0))
+    np.testing.assert_array_equal(only_push.push_force, full.push_force)
+    np.testing.assert_array_equal(only_push.drop_height, np.ones(64, np.float32))
+    no_push = jax.device_get(ranges.sample(jax.random.PRNGKey(1), 64, 1.0, 1e-3, 1.0, 0.0))
+    np.testing.assert_array_equal(no_push.push_force, np.zeros((64, 3), np.float32))
+    np.testing.assert_array_equal(no_push.drop_height, full.drop_height)
 
 
 def test_both_engines_agree_under_changed_conditions() -> None:
@@ -192,6 +210,7 @@ def test_both_engines_agree_under_changed_conditions() -> None:
         ("drop_height_m", [0.5]),
         ("friction_scale", "1.0"),
         ("sensor_noise", 0.1),
+        ("push_ramp", [40, -1]),
     ],
 )
 def test_bad_condition_ranges_name_the_key(key: str, value, tmp_path, capsys) -> None:
