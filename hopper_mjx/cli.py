@@ -268,7 +268,7 @@ def _cmd_export(args: argparse.Namespace) -> None:
     if not (run / "config.json").exists():
         raise UsageError(f"{run}: holds no run (no config.json)")
     cfg = config_lib.load(run / "config.json")
-    _start_jax(dataclasses.replace(cfg, distributed=False))
+    _start_jax(dataclasses.replace(cfg, runtime=dataclasses.replace(cfg.runtime, distributed=False)))
     from hopper_mjx.train import export_run
 
     step = export_run(run)

@@ -37,6 +37,22 @@ def test_run_writes_its_outputs(uninterrupted):
     assert all(0 < r["training/mean_length_s"] < 1.0 for r in rows), rows
 
 
+def test_export_command_writes_the_checkpoints_policy(uninterrupted, tmp_path, capsys):
+    """`hopper-mjx export` rewrites a run's lost policy files from its newest checkpoint: the final
+    policy is the one the run itself wrote."""
+    out, _ = uninterrupted
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy)
+    for name in ("policy_final.npz", "policy_best.npz"):
+        (copy / name).unlink()
+    assert cli.main(["export", str(copy)]) == 0
+    assert "from checkpoint 4" in capsys.readouterr().out
+    exported, _ = load_policy(copy / "policy_final.npz")
+    written, _ = load_policy(out / "policy_final.npz")
+    np.testing.assert_array_equal(exported.weights, written.weights)
+    assert (copy / "policy_best.npz").exists()
+
+
 def test_resume_reproduces_uninterrupted_run(uninterrupted, tmp_path):
     """Kill after iteration 3 (checkpoint at 2), resume: the metrics equal the uninterrupted run's."""
     _, full_rows = uninterrupted
