@@ -2,12 +2,13 @@
 
 For each policy file and engine, the experiments of `hopper-mjx evaluate` run into
 `--out/<policy>/<engine>/<experiment>/` (figures, CSV, JSON): drop heights, control rate (target held),
-a push on the frame, model parameters, sensor noise and latency, and the 10-minute stand. The LQR runs
-beside the first policy only (it acts on the true state and does not depend on the policy), or beside
-none with `--no-lqr`; the table takes each LQR cell from the first policy folder that has it. Every
-condition sees the same seeds on both engines; success (the whole 20 s horizon, or 10 minutes) comes
-with its 95% Wilson interval. `--out/robustness.md` is then read back from the CSVs, one row per
-condition, so `--engines` with no engine rebuilds it from results already there.
+a push on the frame, model parameters, sensor noise and latency, and the 10-minute stand. The LQR
+acts on the true state and does not depend on a policy: it runs once per engine and experiment (on
+the first policy's task) into `--out/lqr/<engine>/<experiment>/`, which `--no-lqr` leaves as it is,
+so that rerunning a policy keeps the LQR's results. Every condition sees the same seeds on both
+engines; success (the whole 20 s horizon, or 10 minutes) comes with its 95% Wilson interval.
+`--out/robustness.md` is then read back from the CSVs, one row per condition, so `--engines` with no
+engine rebuilds it from results already there.
 
 Usage: python experiments/robustness.py [--policies policies/paper.npz policies/robust.npz]
        [--out results/robustness] [--episodes 100] [--long-episodes 20] [--seed 0]
@@ -32,6 +33,7 @@ COLUMNS = {  # experiment -> its condition column and how a value reads in the t
     "sensors": ("noise_pos_vel_latency", lambda v: f"sensors {v}"),
 }
 MAX_HEIGHT_M = 1.5  # the robustness target's range: 0.02 to 1.5 m
+LQR = "lqr"  # the LQR's results folder under --out, beside the policies'
 
 
 def _read(folder: Path, experiment: str) -> dict[str, dict[str, str]]:
@@ -68,8 +70,9 @@ def write_table(out: Path, policies: list[str], engines: tuple[str, ...]) -> str
             for experiment in (*SWEEPS, "long"):
                 found = _read(out / name / engine / experiment, experiment)
                 columns.setdefault(f"{name} ({engine})", {}).update(found.get("policy", {}))
-                lqr = columns.setdefault(f"LQR ({engine})", {})
-                lqr.update({k: v for k, v in found.get("lqr", {}).items() if k not in lqr})
+                if name == policies[0]:
+                    found = _read(out / LQR / engine / experiment, experiment)
+                    columns.setdefault(f"LQR ({engine})", {}).update(found.get("lqr", {}))
     rows = list(dict.fromkeys(label for column in columns.values() for label in column))
     names = [c for c in columns if columns[c]]
     lines = ["| condition | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
@@ -106,11 +109,16 @@ def main() -> None:
 
     out = Path(args.out)
     names = [Path(p).stem for p in args.policies]
-    for i, (path, name) in enumerate(zip(args.policies, names, strict=True)):
+    runs = [(name, path, "policy") for name, path in zip(names, args.policies, strict=True)]
+    if not args.no_lqr:
+        runs.append((LQR, args.policies[0], "lqr"))
+    for name, path, controller in runs:
         policy, raw = load_policy(path)
         params = from_dict(raw).env
         for engine in args.engines:
             for experiment in args.experiments:
+                if controller == "lqr" and experiment in ("sensors", "long"):
+                    continue  # the LQR reads the true state and has no 10-minute row
                 folder = out / name / engine / experiment
                 t0 = time.perf_counter()
                 if experiment == "long":
@@ -118,8 +126,6 @@ def main() -> None:
                     evaluator = ev.build_evaluator(long, engine)
                     ev.run_experiment("long", evaluator, policy, folder, args.long_episodes, args.seed)
                 else:
-                    lqr = i == 0 and experiment != "sensors" and not args.no_lqr
-                    controllers = ("policy", "lqr") if lqr else ("policy",)
                     run = ev.EXPERIMENTS[experiment].run
                     run(
                         ev.build_evaluator(params, engine),
@@ -127,7 +133,7 @@ def main() -> None:
                         folder,
                         args.episodes,
                         args.seed,
-                        controllers=controllers,
+                        controllers=(controller,),
                     )
                 print(f"{name} {engine} {experiment}: {time.perf_counter() - t0:.0f} s", flush=True)
     print(write_table(out, names, ("mjx", "native")))
