@@ -46,11 +46,9 @@ def landings(path: str, heights: list[float], episodes: int, window_s: float, en
     lengths, records = evaluator.trace(policy, n, seed, RECORD_EVERY, count, conditions)
     t = np.arange(count + 1) * env.dt * env.action_repeat * RECORD_EVERY
     model = env.mj_model
-    frame = model.body("frame").id
     corners = np.stack([model.geom(name).pos for name in FRAME_CORNERS])  # frame axes, (4, 3)
     radius = float(model.geom(FRAME_CORNERS[0]).size[0])
-    qpos = records["qpos"]
-    start = int(model.jnt_qposadr[model.body_jntadr[frame]])  # the frame's free joint
+    qpos, start = records["qpos"], env.frame_qadr
     position, quat = qpos[..., start : start + 3], qpos[..., start + 3 : start + 7]
     z_row = quat_to_mat(np.moveaxis(quat, -1, 0), np)[2]  # world z of each frame axis, (3, ...)
     corner_z = position[..., 2:3] + np.einsum("j...,cj->...c", z_row, corners)
