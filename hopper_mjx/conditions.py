@@ -201,10 +201,14 @@ class ConditionRanges:
     (None: the same ramp), so that a curriculum can teach pushes before the other conditions. A
     rollout is pushed with probability `push_probability`, once, with an impulse uniform in
     `push_impulse_n_s` (N s) spread evenly over `push_duration_s`, starting at a time uniform in
-    `push_time_s`, in a uniformly drawn horizontal direction.
+    `push_time_s`, in a uniformly drawn horizontal direction. With probability
+    `drop_height_focus_probability` a rollout's drop height comes from `drop_height_focus_m` instead
+    of `drop_height_m`: training can oversample the heights a policy finds hardest.
     """
 
     drop_height_m: tuple[float, float] | None = None
+    drop_height_focus_m: tuple[float, float] = (1.0, 1.0)
+    drop_height_focus_probability: float = 0.0
     perturbation_scale: tuple[float, float] = (1.0, 1.0)
     hold: tuple[int, int] = (1, 1)
     push_probability: float = 0.0
@@ -227,6 +231,11 @@ class ConditionRanges:
     def validate(self) -> None:
         if self.drop_height_m is not None:
             _range("drop_height_m", self.drop_height_m, 0.0, 10.0)
+        _range("drop_height_focus_m", self.drop_height_focus_m, 0.0, 10.0)
+        if not 0.0 <= self.drop_height_focus_probability <= 1.0:
+            raise ValueError(
+                f"drop_height_focus_probability: {self.drop_height_focus_probability!r} must be in [0, 1]"
+            )
         _range("perturbation_scale", self.perturbation_scale, 0.0, 100.0)
         _range("hold", self.hold, 1, 1000)
         if not 0.0 <= self.push_probability <= 1.0:
@@ -302,6 +311,11 @@ class ConditionRanges:
             position_noise_m=uniform(self.position_noise_m),
             velocity_noise_m_s=uniform(self.velocity_noise_m_s),
             latency_steps=integers(self.latency_steps),
+        )
+        # Drawn last, so that the keys of every other draw are those of configs without a focus.
+        focused = jax.random.bernoulli(next(keys), self.drop_height_focus_probability, (n,))
+        drawn = drawn.replace(
+            drop_height=jnp.where(focused, uniform(self.drop_height_focus_m), drawn.drop_height)
         )
         nominal = Conditions.nominal(drop_height, n)
 
