@@ -179,6 +179,23 @@ def test_ars_draws_conditions_per_direction_within_the_ranges() -> None:
     np.testing.assert_array_equal(no_push.drop_height, full.drop_height)
 
 
+def test_a_height_focus_draws_that_share_of_heights_from_its_range_and_leaves_the_rest() -> None:
+    ranges = ConditionRanges(drop_height_m=(0.02, 1.5), push_probability=0.5, push_impulse_n_s=(0.0, 3.0))
+    key, n = jax.random.PRNGKey(2), 4000
+    plain = jax.device_get(ranges.sample(key, n, 1.0, 1e-3))
+    focused = jax.device_get(
+        dataclasses.replace(
+            ranges, drop_height_focus_m=(0.25, 0.35), drop_height_focus_probability=0.4
+        ).sample(key, n, 1.0, 1e-3)
+    )
+    moved = focused.drop_height != plain.drop_height
+    assert 0.37 < moved.mean() < 0.43
+    assert focused.drop_height[moved].min() >= 0.25 and focused.drop_height[moved].max() <= 0.35
+    np.testing.assert_array_equal(focused.drop_height[~moved], plain.drop_height[~moved])
+    np.testing.assert_array_equal(focused.push_force, plain.push_force)
+    np.testing.assert_array_equal(focused.push_start_step, plain.push_start_step)
+
+
 def test_both_engines_agree_under_changed_conditions() -> None:
     """The LQR on MJX and on native MuJoCo under a push, heavier links, weaker cables and slower
     motors (each its own condition): the same episode lengths to within a step, and they differ."""
@@ -211,6 +228,8 @@ def test_both_engines_agree_under_changed_conditions() -> None:
         ("friction_scale", "1.0"),
         ("sensor_noise", 0.1),
         ("push_ramp", [40, -1]),
+        ("drop_height_focus_m", [0.5, 0.2]),
+        ("drop_height_focus_probability", -0.1),
     ],
 )
 def test_bad_condition_ranges_name_the_key(key: str, value, tmp_path, capsys) -> None:
