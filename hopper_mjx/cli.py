@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import json
 import logging
 import os
 import sys
@@ -151,7 +150,7 @@ def _cmd_train(args: argparse.Namespace) -> None:
         _start_jax(cfg)
         _check_device_count(cfg.runtime.num_devices)
     if args.dry_run:
-        print(json.dumps(config_lib.to_dict(cfg), indent=2))
+        print(config_lib.to_json(cfg), end="")
         return
 
     if args.overwrite and out.exists() and distributed.is_primary():

@@ -433,3 +433,17 @@ def same_experiment(a: TrainConfig, b: TrainConfig) -> bool:
 def to_dict(cfg: TrainConfig) -> dict[str, Any]:
     """The config as its JSON document holds it (ranges as lists)."""
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def to_json(cfg: TrainConfig) -> str:
+    """The config's JSON document as configs are written by hand: one key per line, each range on
+    the line of its key (json's indent would give every number a line of its own)."""
+
+    def block(value: Any, indent: str) -> str:
+        if not isinstance(value, dict):
+            return json.dumps(value)
+        inner = indent + "  "
+        lines = [f"{inner}{json.dumps(k)}: {block(v, inner)}" for k, v in value.items()]
+        return "{\n" + ",\n".join(lines) + f"\n{indent}}}"
+
+    return block(to_dict(cfg), "") + "\n"

@@ -117,7 +117,7 @@ class RunFolder:
         distributed.barrier("config read")
         if self.primary:
             self.path.mkdir(parents=True, exist_ok=True)
-            files.write_text(self.config_path, json.dumps(to_dict(cfg), indent=2) + "\n")
+            files.write_text(self.config_path, config_lib.to_json(cfg))
         distributed.barrier("run folder ready")
 
     # --- metrics ------------------------------------------------------------------------------------
