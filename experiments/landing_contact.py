@@ -4,11 +4,14 @@ Each policy lands `--episodes` seeded drops from each height (`hopper-mjx evalua
 heights`' start perturbation) and is traced for the first `--window` s. Per height the table gives
 how many fell in that window, the clearance of the frame's lowest corner node (its centre's height
 less the node's radius, both read from `assets/hopper.xml`; below zero the corner is in contact
-with the ground) and the peak frame-edge elevation (the 40 deg termination limit). The figure plots
-both against the drop height, one line per policy.
+with the ground), the peak frame-edge elevation (the 40 deg termination limit) and the frame's tilt
+at the moment a corner first touches, for the episodes that stood and those that fell. The figure
+plots falls and clearance against the drop height, one line per policy, and, for the drops from
+`--scatter-height`, each episode's peak elevation against its elevation at the first touch.
 
 Usage: python experiments/landing_contact.py [--policies policies/paper.npz policies/robust.npz]
-       [--heights 0.1 0.2 ...] [--episodes 20] [--engine mjx] [--out docs/results/landing_contact.png]
+       [--heights 0.1 0.2 ...] [--episodes 20] [--engine mjx] [--scatter-height 0.3]
+       [--out docs/results/landing_contact.png]
 """
 
 from __future__ import annotations
@@ -36,7 +39,8 @@ RECORD_EVERY = 2
 
 def landings(path: str, heights: list[float], episodes: int, window_s: float, engine: str, seed: int) -> dict:
     """Per (height, episode): whether it fell within the window, its frame's lowest corner clearance
-    (m) and its peak frame-edge elevation (deg)."""
+    (m), its peak frame-edge elevation (deg) and its frame-edge elevation when a corner first touched
+    the ground (deg; NaN where none did)."""
     policy, raw = load_policy(path)
     evaluator = ev.build_evaluator(from_dict(raw).env, engine)
     env = evaluator.env
@@ -56,8 +60,21 @@ def landings(path: str, heights: list[float], episodes: int, window_s: float, en
     fell = lengths < t[-1]
     clearance = np.where(alive[..., None], corner_z - radius, np.inf).min(axis=(1, 2))
     peak = np.where(alive, records["frame_tilt_deg"], 0.0).max(1)
+    touching = alive & (corner_z.min(-1) < radius)
+    first = np.argmax(touching, axis=1)
+    at_touch = np.where(touching.any(1), records["frame_tilt_deg"][np.arange(n), first], np.nan)
     shape = (len(heights), episodes)
-    return {"fell": fell.reshape(shape), "clearance": clearance.reshape(shape), "peak": peak.reshape(shape)}
+    return {
+        "fell": fell.reshape(shape),
+        "clearance": clearance.reshape(shape),
+        "peak": peak.reshape(shape),
+        "tilt_at_touch": at_touch.reshape(shape),
+    }
+
+
+def _median(values: np.ndarray) -> str:
+    """The median of the episodes whose corners touched ("-" where none did)."""
+    return f"{np.nanmedian(values):.1f}" if np.isfinite(values).any() else "-"
 
 
 def main() -> None:
@@ -73,8 +90,12 @@ def main() -> None:
     parser.add_argument("--window", type=float, default=2.0, help="seconds traced from the drop")
     parser.add_argument("--engine", choices=("mjx", "native"), default="mjx")
     parser.add_argument("--seed", type=int, default=0, help="seed of the episodes' starts")
+    parser.add_argument("--scatter-height", type=float, default=0.3, help="drop height of the scatter plot")
     parser.add_argument("--out", default="docs/results/landing_contact.png")
     args = parser.parse_args()
+    if args.scatter_height not in args.heights:
+        parser.error(f"--scatter-height {args.scatter_height:g} is not one of --heights")
+    at = args.heights.index(args.scatter_height)
 
     runs = {
         Path(p).stem: landings(p, args.heights, args.episodes, args.window, args.engine, args.seed)
@@ -82,26 +103,39 @@ def main() -> None:
     }
     print(
         f"| policy | drop (m) | fell within {args.window:g} s | lowest frame corner's clearance, median "
-        "(mm) | peak frame-edge elevation, median (deg) |"
+        "(mm) | peak frame-edge elevation, median (deg) | elevation at the first corner touch, median: "
+        "stood / fell (deg) |"
     )
-    print("|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|")
     for name, run in runs.items():
         for i, height in enumerate(args.heights):
+            fell, at_touch = run["fell"][i], run["tilt_at_touch"][i]
             print(
-                f"| {name} | {height:g} | {run['fell'][i].sum()}/{args.episodes} | "
-                f"{1000 * np.median(run['clearance'][i]):.1f} | {np.median(run['peak'][i]):.1f} |"
+                f"| {name} | {height:g} | {fell.sum()}/{args.episodes} | "
+                f"{1000 * np.median(run['clearance'][i]):.1f} | {np.median(run['peak'][i]):.1f} | "
+                f"{_median(at_touch[~fell])} / {_median(at_touch[fell])} |"
             )
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    fig, (top, bottom, scatter) = plt.subplots(3, 1, figsize=(7, 9))
+    bottom.sharex(top)
     for name, run in runs.items():
         top.plot(args.heights, run["fell"].mean(1), "o-", label=name)
-        bottom.plot(args.heights, 1000 * np.median(run["clearance"], axis=1), "o-", label=name)
+        line = bottom.plot(args.heights, 1000 * np.median(run["clearance"], axis=1), "o-", label=name)
+        colour = line[0].get_color()
+        fell, at_touch, peak = run["fell"][at], run["tilt_at_touch"][at], run["peak"][at]
+        scatter.scatter(at_touch[~fell], peak[~fell], s=10, color=colour, label=f"{name}: stood")
+        scatter.scatter(at_touch[fell], peak[fell], s=25, color=colour, marker="x", label=f"{name}: fell")
     top.set_ylabel(f"fraction fallen within {args.window:g} s")
     bottom.axhline(0.0, color="k", lw=0.8, ls="--")
     bottom.set_ylabel("lowest frame corner's clearance\nat the landing, median (mm)")
     bottom.set_xlabel("drop height (m)")
     top.set_title(f"{args.episodes} seeded drops per height ({args.engine})")
     top.legend()
-    for ax in (top, bottom):
+    scatter.axhline(40.0, color="k", lw=0.8, ls="--")
+    scatter.set_title(f"drops from {args.scatter_height:g} m")
+    scatter.set_xlabel("frame-edge elevation when a corner first touches the ground (deg)")
+    scatter.set_ylabel("peak frame-edge\nelevation (deg)")
+    scatter.legend(fontsize=8)
+    for ax in (top, bottom, scatter):
         ax.grid(alpha=0.3)
     fig.tight_layout()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
