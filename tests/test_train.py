@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import shutil
+import threading
 from pathlib import Path
 
 import jax
@@ -201,6 +202,27 @@ def test_the_loop_alone_gives_the_runs_rows_and_policy_and_writes_nothing(
     final, _ = load_policy(out / "policy_final.npz")
     np.testing.assert_array_equal(ars.policy(steps[-1].train_state.state).weights, final.weights)
     assert not list(tmp_path.iterdir())
+
+
+def test_the_evaluation_is_compiled_beside_the_first_iteration_and_only_once():
+    """`iterate` compiles its evaluation in a background thread at the start, and the first
+    evaluation runs that executable: XLA builds it once, and not on the main thread. (Three episodes:
+    a shape no other test evaluates, so this compile is this test's own.)"""
+    cfg = dataclasses.replace(TINY, iterations=2, evaluation=dataclasses.replace(TINY.evaluation, episodes=3))
+    compiles: list[bool] = []
+
+    def listen(event: str, duration: float, fun_name: str = "", **_) -> None:
+        if event == "/jax/core/compile/backend_compile_duration" and fun_name == "jit(evaluate)":
+            compiles.append(threading.current_thread() is threading.main_thread())
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        env, ars, evaluate = build(cfg)
+        steps = list(iterate(cfg, env, ars, evaluate, start(ars, cfg.seed)))
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert "eval/success" in steps[-1].row
+    assert compiles == [False]
 
 
 def test_run_folder_round_trips_metrics_checkpoints_and_policies(tmp_path):
