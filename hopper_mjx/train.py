@@ -208,10 +208,9 @@ def iterate(
 
 def _compile_in_background(function: Callable[..., Any], *args: Any) -> threading.Thread:
     """Compile the jitted `function` for `args`' shapes in a thread, so that XLA builds it while it
-    builds the first training iteration (on the 2-core machine, cold, the paper config's first
-    evaluation came at 87 s instead of 108 s, each 10 iterations in). jax.jit keeps the result: a
-    later call with the same shapes runs it. Join the thread before that call, or XLA would compile
-    it a second time."""
+    builds the first training iteration (cold, on the 2-core machine, a 10-iteration paper.json run
+    reached its first evaluation at 87 s instead of 108 s). jax.jit keeps the result: a later call
+    with the same shapes runs it. Join the thread before that call, or XLA compiles it a second time."""
     thread = threading.Thread(target=lambda: function.lower(*args).compile(), daemon=True)
     thread.start()
     return thread
