@@ -58,9 +58,10 @@ def landings(path: str, heights: list[float], episodes: int, window_s: float, en
     corner_z = position[..., 2:3] + np.einsum("j...,cj->...c", z_row, corners)
     alive = t[None, :] < lengths[:, None]
     fell = lengths < t[-1]
-    clearance = np.where(alive[..., None], corner_z - radius, np.inf).min(axis=(1, 2))
+    lowest = corner_z.min(-1) - radius  # the lowest corner's clearance at each record
+    clearance = np.where(alive, lowest, np.inf).min(1)
     peak = np.where(alive, records["frame_tilt_deg"], 0.0).max(1)
-    touching = alive & (corner_z.min(-1) < radius)
+    touching = alive & (lowest < 0.0)
     first = np.argmax(touching, axis=1)
     at_touch = np.where(touching.any(1), records["frame_tilt_deg"][np.arange(n), first], np.nan)
     shape = (len(heights), episodes)
