@@ -26,21 +26,44 @@ Policy = Callable[[jax.Array, State], jax.Array]
 """(per-row parameters, env state) -> action."""
 
 
-GROUP_SIZES = (16, 4, 1)
-"""Batch sizes the live episodes are stepped in, largest first (the last must be 1, so that every live
-episode is stepped and none twice). On this 2-core CPU one vmapped MJX step costs about 170 us for
-1 row, 365 us for 4 and 560 us for 8 or 16 (per-op overhead dominates below 16 rows), so a live batch
-of 16 costs what 8 does and 5 live rows run as 4 + 1. A GPU wants its own ladder, e.g. (1024, 64, 4, 1).
-Each size is one more compiled copy of the step in every jitted rollout."""
+GROUP_SIZES = (16, 8, 2)
+"""Batch sizes the live episodes are stepped in, largest first, each a multiple of the next. On this
+CPU a 100-step scan of one vmapped MJX step costs about 70 us per step for 1 or 2 rows, 150 us for 8
+and 270 us for 16 (an overhead per operation plus about 14 us per row), so covering 7 live rows with one
+group of 8 (and a finished row, which `HopperEnv.step` leaves as it is) is cheaper than 4 + 2 + 1.
+A GPU wants its own ladder, e.g. (1024, 64, 4). Each size is one more compiled copy of the step in
+every jitted rollout."""
+
+
+def group_sizes(n: int) -> tuple[int, ...]:
+    """The GROUP_SIZES that step a batch of `n` rows: those not larger than the batch (or the smallest)."""
+    return tuple(s for s in GROUP_SIZES if s <= n) or GROUP_SIZES[-1:]
+
+
+def stepped_rows(n: int) -> int:
+    """A batch of `n` rows padded with finished rows to a multiple of its largest group."""
+    return pad_to(n, group_sizes(n)[0])
+
+
+def group_counts(live, sizes: tuple[int, ...] = GROUP_SIZES) -> list:
+    """How many groups of each of `sizes` (descending) step `live` rows laid out first in the batch:
+    a size takes the rows left over unless one group of the next smaller size holds them, so the groups
+    cover `live` rows and at most one group's worth of finished rows. Works on ints and traced arrays."""
+    counts = []
+    for size, smaller in zip(sizes, (*sizes[1:], 0), strict=True):
+        count = live // size + (live % size > smaller)
+        counts.append(count)
+        live = (live - count * size) * (live > count * size)
+    return counts
 
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
 class RolloutStats:
     """Per-rollout lengths in simulation steps (the return: +1 per upright step) and numerical-fault
-    flags, the simulation steps each device computed (live episodes only, in whole loops of chunk
-    steps), and the statistics of the states visited: per rollout from `rollout`, summed over the batch
-    by `simulate`."""
+    flags, the simulation steps each device computed (the rows it stepped, in whole loops of chunk
+    steps: live episodes and the finished rows that fill their last group), and the statistics of the
+    states visited: per rollout from `rollout`, summed over the batch by `simulate`."""
 
     length_steps: jax.Array
     diverged: jax.Array
@@ -64,15 +87,19 @@ def _run(
     sum / sum of squares around `stats_centre`, steps computed, probe records or None).
 
     Each pass of a `lax.while_loop` first sorts the rows so the live ones come first (compaction), then
-    steps only those, `loop_steps` control steps at a time, in slices of GROUP_SIZES (a live batch of
-    21 runs as 16 + 4 + 1), and stops once every row has ended or after `max_loops` passes. Done rows
-    are never stepped again, so computed steps follow the live episodes instead of the longest one;
-    each row's own arithmetic is the same as in a full batch. Sums skip done and non-finite states.
+    steps those, `loop_steps` control steps at a time, in groups of GROUP_SIZES (`group_counts`: 21
+    live rows run as 16 + 8, the last 3 rows of that 8 finished ones), and stops once every row has
+    ended or after `max_loops` passes. A finished row in a group is left as it is by `HopperEnv.step`,
+    so it costs time but changes nothing; computed steps count every row stepped. The batch is padded
+    with finished rows to a multiple of the largest group. Sums skip done and non-finite states.
     `probe(state)` (one row) is stored for every row at the start and after each pass, in the rows'
     original order: records of shape (row, max_loops + 1, ...); a row that has ended repeats its final
     state, and passes after the last live row ended stay zero.
     """
     n = state0.steps.shape[0]
+    sizes, padded = group_sizes(n), stepped_rows(n)
+    params, state0 = _pad_rows((params, state0), padded)
+    state0 = dataclasses.replace(state0, done=state0.done | (jnp.arange(padded) >= n))
     step = jax.vmap(lambda p, s: env.step(s, policy(p, s)))
 
     def advance(p, state, acc):
@@ -89,7 +116,7 @@ def _run(
 
     def step_live(p, state, acc, live):
         start = jnp.zeros((), jnp.int32)
-        for size in (s for s in GROUP_SIZES if s <= n):
+        for size, count in zip(sizes, group_counts(live, sizes), strict=True):
 
             def group(g, carry, size=size, start=start):
                 state, acc = carry
@@ -104,9 +131,9 @@ def _run(
                     stepped,
                 )
 
-            state, acc = jax.lax.fori_loop(0, (live - start) // size, group, (state, acc))
-            start = start + (live - start) // size * size
-        return state, acc
+            state, acc = jax.lax.fori_loop(0, count, group, (state, acc))
+            start = start + count * size
+        return state, acc, start
 
     def records_at(buf, i, rows, state):
         if probe is None:
@@ -122,24 +149,24 @@ def _run(
         order = jnp.argsort(state.done, stable=True)
         rows, p, state, acc = jax.tree_util.tree_map(lambda x: x[order], (rows, p, state, acc))
         live = jnp.sum(~state.done, dtype=jnp.int32)
-        state, acc = step_live(p, state, acc, live)
-        computed = computed + live * loop_steps * env.action_repeat
+        state, acc, stepped = step_live(p, state, acc, live)
+        computed = computed + stepped * loop_steps * env.action_repeat
         return i + 1, rows, p, state, acc, computed, records_at(buf, i + 1, rows, state)
 
-    zeros = jnp.zeros((n, env.observation_size))
+    zeros = jnp.zeros((padded, env.observation_size))
     buf0 = None
     if probe is not None:
         first = jax.vmap(probe)(state0)
         buf0 = jax.tree_util.tree_map(
-            lambda x: jnp.zeros((n, max_loops + 1, *x.shape[1:]), x.dtype).at[:, 0].set(x), first
+            lambda x: jnp.zeros((padded, max_loops + 1, *x.shape[1:]), x.dtype).at[:, 0].set(x), first
         )
-    rows0 = jnp.arange(n)
-    loop0 = (jnp.zeros((), jnp.int32), rows0, params, state0, (jnp.zeros(n), zeros, zeros))
+    loop0 = (jnp.zeros((), jnp.int32), jnp.arange(padded), params, state0, (jnp.zeros(padded), zeros, zeros))
     _, rows, _, state, acc, computed, buf = jax.lax.while_loop(
         cond, body, (*loop0, jnp.zeros((), jnp.int32), buf0)
     )
-    original = jnp.argsort(rows)
+    original = jnp.argsort(rows)[:n]
     state, acc = jax.tree_util.tree_map(lambda x: x[original], (state, acc))
+    buf = jax.tree_util.tree_map(lambda x: x[:n], buf)
     return state, acc, computed, buf
 
 
@@ -156,9 +183,9 @@ def rollout(
 ) -> RolloutStats:
     """Simulate a batch of episodes (one per row of `params`/`rngs`/`conditions`) until all have
     ended, `chunk` control steps per pass of `_run`'s loop, so a batch whose episodes all fall at 0.5 s
-    costs 0.5 s of simulation. Rows with `valid` False (padding) start as done: they cost nothing and
-    add no statistics. Observation sums are taken around `stats_centre` (the current running mean) to
-    keep float32 sums of squares accurate.
+    costs 0.5 s of simulation. Rows with `valid` False (padding) start as done: they add no
+    statistics. Observation sums are taken around `stats_centre` (the current running mean) to keep
+    float32 sums of squares accurate.
     """
     state0 = _start(env, rngs, conditions, valid)
     loops = max_control_steps // chunk

@@ -3,7 +3,8 @@
 A batch whose episodes end at very different times (drop heights from 2 cm to 1 m, a third of the rows
 acting with random gains, some reaching the horizon): compaction must give the same episodes (lengths,
 fault flags, the states counted), the same observation sums up to float32 rounding, and compute only
-the steps of live episodes, each rounded up to whole chunks.
+the steps of live episodes, each rounded up to whole chunks, and of the finished rows that fill a pass's
+last group.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import pytest
 
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.env import EnvParams, HopperEnv
-from hopper_mjx.rollout import device_mesh, simulate
+from hopper_mjx.rollout import GROUP_SIZES, device_mesh, group_counts, simulate
 
 ROWS, HORIZON, CHUNK = 9, 600, 50
 
@@ -63,6 +64,12 @@ def test_compaction_keeps_every_episode_and_computes_only_live_steps(batch):
     np.testing.assert_allclose(out.obs_sum, (centred * use[..., None]).sum((0, 1)), rtol=1e-4, atol=1e-3)
     np.testing.assert_allclose(out.obs_sumsq, (centred**2 * use[..., None]).sum((0, 1)), rtol=1e-4)
 
-    # The loop passes each episode was live at: a fall ends one step after the last upright one.
+    # The loop passes each episode was live at: a fall ends one step after the last upright one. Each
+    # pass steps its live rows in groups, the last one filled with finished rows.
     chunks = -(-(lengths + (lengths < HORIZON)) // CHUNK)
-    assert int(out.computed_steps.sum()) == (chunks * CHUNK * env.action_repeat).sum()
+    sizes = tuple(s for s in GROUP_SIZES if s <= ROWS)
+    live = [int((chunks > k).sum()) for k in range(chunks.max())]
+    stepped = [sum(c * s for c, s in zip(group_counts(n, sizes), sizes, strict=True)) for n in live]
+    assert all(n <= rows < n + sizes[0] for n, rows in zip(live, stepped, strict=True))
+    assert sum(stepped) < 2 * chunks.sum()  # finished rows fill groups, they do not double the work
+    assert int(out.computed_steps.sum()) == sum(stepped) * CHUNK * env.action_repeat
