@@ -30,7 +30,8 @@ GROUP_SIZES = (16, 8, 2)
 """Batch sizes the live episodes are stepped in, largest first, each a multiple of the next. On this
 CPU a 100-step scan of one vmapped MJX step costs about 70 us per step for 1 or 2 rows, 150 us for 8
 and 270 us for 16 (an overhead per operation plus about 14 us per row), so covering 7 live rows with one
-group of 8 (and a finished row, which `HopperEnv.step` leaves as it is) is cheaper than 4 + 2 + 1.
+group of 8 (and a finished row, which `HopperEnv.step` leaves as it is) is cheaper than splitting
+them into groups of 4, 2 and 1 (about 320 us).
 A GPU wants its own ladder, e.g. (1024, 64, 4). Each size is one more compiled copy of the step in
 every jitted rollout."""
 
