@@ -5,11 +5,12 @@ device count at start-up) it measures, at the batch of one iteration (2N rollout
   raw        jit(vmap(scan(env.step))) with a zero action: the stepping rate with no policy, no
              normaliser statistics and no early stopping;
   iteration  the jitted ARS iteration: "computed" counts the environment steps the loop stepped
-             (live rows, in whole chunks), "useful" only the steps of episodes still upright.
+             (live rows and the finished rows that fill a group, in whole chunks), "useful" only the
+             steps of episodes still upright.
 computed/raw is the cost of the policy, the statistics, the loop and its compaction (small groups of
 live rows cost more per row); useful/computed is what is left of the steps of episodes that ended
-mid-chunk. With `--policy FILE` the iterations start from a trained policy, whose long episodes show
-the late-training regime. Medians of `--reps` timings after a warm-up.
+mid-chunk and of the filler rows. With `--policy FILE` the iterations start from a trained policy,
+whose long episodes show the late-training regime. Medians of `--reps` timings after a warm-up.
 
     python benchmarks/iteration.py [--policy runs/paper/policy_best.npz] [--reps 5]
 """

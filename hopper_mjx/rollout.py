@@ -27,7 +27,7 @@ Policy = Callable[[jax.Array, State], jax.Array]
 
 
 GROUP_SIZES = (16, 8, 2)
-"""Batch sizes the live episodes are stepped in, largest first, each a multiple of the next. On this
+"""Batch sizes the live episodes are stepped in, largest first (`group_counts`). On this
 CPU a 100-step scan of one vmapped MJX step costs about 70 us per step for 1 or 2 rows, 150 us for 8
 and 270 us for 16 (an overhead per operation plus about 14 us per row), so covering 7 live rows with one
 group of 8 (and a finished row, which `HopperEnv.step` leaves as it is) is cheaper than splitting
@@ -37,8 +37,9 @@ every jitted rollout."""
 
 
 def group_sizes(n: int) -> tuple[int, ...]:
-    """The GROUP_SIZES that step a batch of `n` rows: those not larger than the batch (or the smallest)."""
-    return tuple(s for s in GROUP_SIZES if s <= n) or GROUP_SIZES[-1:]
+    """The GROUP_SIZES that step a batch of `n` rows: those not larger than the batch (a batch smaller
+    than every size is one group)."""
+    return tuple(s for s in GROUP_SIZES if s <= n) or (max(n, 1),)
 
 
 def stepped_rows(n: int) -> int:
@@ -46,7 +47,7 @@ def stepped_rows(n: int) -> int:
     return pad_to(n, group_sizes(n)[0])
 
 
-def group_counts(live, sizes: tuple[int, ...] = GROUP_SIZES) -> list:
+def group_counts(live: int | jax.Array, sizes: tuple[int, ...] = GROUP_SIZES) -> list[int | jax.Array]:
     """How many groups of each of `sizes` (descending) step `live` rows laid out first in the batch:
     a size takes the rows left over unless one group of the next smaller size holds them, so the groups
     cover `live` rows and at most one group's worth of finished rows. Works on ints and traced arrays."""
@@ -147,7 +148,9 @@ def _run(
 
     def body(loop):
         i, rows, p, state, acc, computed, buf = loop
-        order = jnp.argsort(state.done, stable=True)
+        # Live rows first, then finished ones (the fillers of a last group), then diverged ones, whose
+        # non-finite state would hold a group's solver loop to its iteration limit.
+        order = jnp.argsort(state.done.astype(jnp.int32) + state.diverged, stable=True)
         rows, p, state, acc = jax.tree_util.tree_map(lambda x: x[order], (rows, p, state, acc))
         live = jnp.sum(~state.done, dtype=jnp.int32)
         state, acc, stepped = step_live(p, state, acc, live)
@@ -220,7 +223,8 @@ def control_steps(horizon_steps: int, period: int, chunk: int) -> int:
 
 
 def _pad_rows(tree, padded: int):
-    """Every leaf's rows repeated from the last up to `padded` rows, so the batch splits evenly."""
+    """Every leaf's rows repeated from the last up to `padded` rows, so the batch splits evenly over
+    devices or into whole groups."""
     return jax.tree_util.tree_map(
         lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], padded - x.shape[0], axis=0)]), tree
     )

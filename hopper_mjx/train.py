@@ -206,7 +206,7 @@ def iterate(
             return
 
 
-def _compile_in_background(function: jax.stages.Wrapped, *args: Any) -> threading.Thread:
+def _compile_in_background(function: Callable[..., Any], *args: Any) -> threading.Thread:
     """Compile the jitted `function` for `args`' shapes in a thread, so that XLA builds it while it
     builds the first training iteration (cold, on the 2-core machine, a 10-iteration paper.json run
     reached its first evaluation at 87 s instead of 108 s). jax.jit keeps the result: a later call

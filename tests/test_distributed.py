@@ -117,7 +117,7 @@ def test_two_processes_equal_two_local_devices_bit_for_bit(layouts) -> None:
 def test_every_layout_gives_the_one_device_run(layouts, layout: str) -> None:
     """Against one device: the same episode lengths and evaluations, and W and the normaliser equal to
     float32 rounding; the padding rows of the 3-device layout change nothing. (XLA vectorises a batch of
-    4 rows differently from one of 2, and the compacting loop steps a device's live rows in slices
+    4 rows differently from one of 2, and the compacting loop steps a device's live rows in groups
     whose sizes follow its share of the batch, so a row's physics can differ in the last bits; the
     observation sums are taken in a fixed order, so that this is the only difference left. Over 4
     iterations it reached 4e-5 of the smallest whitening stds; since the environment state carries its

@@ -16,7 +16,7 @@ import pytest
 
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.env import EnvParams, HopperEnv
-from hopper_mjx.rollout import GROUP_SIZES, device_mesh, group_counts, simulate
+from hopper_mjx.rollout import device_mesh, group_counts, group_sizes, simulate
 
 ROWS, HORIZON, CHUNK = 9, 600, 50
 
@@ -36,7 +36,7 @@ def _policy(p: jax.Array, state) -> jax.Array:
     return p @ state.obs
 
 
-def test_compaction_keeps_every_episode_and_computes_only_live_steps(batch):
+def test_compaction_keeps_every_episode_and_steps_only_groups_of_live_rows(batch):
     env, gains, rngs, heights, centre = batch
 
     def plain(p, r, h):
@@ -67,7 +67,7 @@ def test_compaction_keeps_every_episode_and_computes_only_live_steps(batch):
     # The loop passes each episode was live at: a fall ends one step after the last upright one. Each
     # pass steps its live rows in groups, the last one filled with finished rows.
     chunks = -(-(lengths + (lengths < HORIZON)) // CHUNK)
-    sizes = tuple(s for s in GROUP_SIZES if s <= ROWS)
+    sizes = group_sizes(ROWS)
     live = [int((chunks > k).sum()) for k in range(chunks.max())]
     stepped = [sum(c * s for c, s in zip(group_counts(n, sizes), sizes, strict=True)) for n in live]
     assert all(n <= rows < n + sizes[0] for n, rows in zip(live, stepped, strict=True))
