@@ -28,7 +28,7 @@ from typing import Any
 
 from hopper_mjx.conditions import ConditionRanges
 from hopper_mjx.env import EnvParams
-from hopper_mjx.rollout import control_steps, pad_to, stepped_rows
+from hopper_mjx.rollout import control_steps, stepped_batch
 
 INT32_MAX = 2**31 - 1
 """JAX runs in 32-bit mode: the iteration and episode counters (`ARSState`), the per-episode step
@@ -196,7 +196,7 @@ class TrainConfig:
         Mirrors hopper_mjx.rollout / ars: a training rollout runs `control_steps(...)` control steps of
         `period` simulation steps (the horizon rounded up to whole chunks), 2 * num_directions of them
         per iteration, padded to a multiple of the device count, and each device's share to a multiple
-        of its largest step group (`rollout.stepped_rows`); their steps are summed in int32.
+        of its largest step group (`rollout.stepped_batch`); their steps are summed in int32.
         """
         env, ars, runtime = self.env, self.ars, self.runtime
         period = env.control_period()
@@ -214,9 +214,8 @@ class TrainConfig:
             )
         rollout_steps = control_steps(env.horizon_steps, period, runtime.chunk_control_steps) * period
         devices = MAX_DEVICES if runtime.num_devices == "all" else int(runtime.num_devices)
-        rollouts = 2 * ars.num_directions
         rows = max(
-            d * stepped_rows(pad_to(rollouts, d) // d)
+            stepped_batch(2 * ars.num_directions, d)
             for d in (range(1, devices + 1) if runtime.num_devices == "all" else (devices,))
         )
         if rollout_steps * rows > INT32_MAX:

@@ -47,7 +47,13 @@ def stepped_rows(n: int) -> int:
     return pad_to(n, group_sizes(n)[0])
 
 
-def group_counts(live: int | jax.Array, sizes: tuple[int, ...] = GROUP_SIZES) -> list[int | jax.Array]:
+def stepped_batch(n: int, devices: int) -> int:
+    """The rows `simulate` steps for a batch of `n` over `devices`: padded to a multiple of the device
+    count, then each device's share to whole groups (`stepped_rows`)."""
+    return devices * stepped_rows(pad_to(n, devices) // devices)
+
+
+def group_counts(live: int | jax.Array, sizes: tuple[int, ...]) -> list[int | jax.Array]:
     """How many groups of each of `sizes` (descending) step `live` rows laid out first in the batch:
     a size takes the rows left over unless one group of the next smaller size holds them, so the groups
     cover `live` rows and at most one group's worth of finished rows. Works on ints and traced arrays."""

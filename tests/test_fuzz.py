@@ -54,7 +54,7 @@ from hopper_mjx.config import (
     to_dict,
 )
 from hopper_mjx.env import HopperEnv
-from hopper_mjx.rollout import device_mesh, pad_to, stepped_rows
+from hopper_mjx.rollout import device_mesh, stepped_batch
 from hopper_mjx.sweep import NAME_MAX, plan
 from hopper_mjx.train import build
 
@@ -327,8 +327,7 @@ def assert_runnable(cfg: TrainConfig) -> None:
     steps = -(-steps // runtime.chunk_control_steps) * runtime.chunk_control_steps
     assert steps == ars.max_control_steps
     for devices in (1, 2, 3, MAX_DEVICES) if runtime.num_devices == "all" else (runtime.num_devices,):
-        rows = devices * stepped_rows(pad_to(2 * n, devices) // devices)
-        assert steps * env.action_repeat * rows <= INT32_MAX  # sim_steps_computed
+        assert steps * env.action_repeat * stepped_batch(2 * n, devices) <= INT32_MAX  # sim_steps_computed
     assert int(ars.init(cfg.seed).episodes) == 0
 
 
