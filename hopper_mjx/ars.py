@@ -8,7 +8,9 @@ its own episodes have ended.
 
 Variants: V1 (`PolicyConfig.normalize_observations=False`) acts on raw observations; V2 on observations
 whitened by the running mean and std of every state visited in the rollouts. With `top_directions <
-num_directions` only the best b directions, ranked by max(r+, r-), enter the update (V1-t / V2-t).
+num_directions` only the best b directions, ranked by max(r+, r-), enter the update (V1-t / V2-t);
+under randomised conditions, `directions_per_condition` ranks them within groups that share a start
+and a draw of the conditions, so that a direction is compared with others that met the same drop.
 The update direction is scaled by the standard deviation of the 2b returns used and applied through an
 optax optimiser (plain SGD with the step size reproduces the paper's update exactly).
 """
@@ -93,12 +95,19 @@ def make_optimizer(cfg: ARSConfig) -> optax.GradientTransformation:
 
 
 def ascent_direction(
-    deltas: jax.Array, r_plus: jax.Array, r_minus: jax.Array, top: int
+    deltas: jax.Array, r_plus: jax.Array, r_minus: jax.Array, top: int, group: int = 1
 ) -> tuple[jax.Array, jax.Array]:
     """ARS's update direction: the top-`top` directions by max(r+, r-), each weighted by r+ - r-,
     divided by `top` times the std of the 2*top returns used (which makes the step size independent of
-    the reward's scale). Returns (direction, that std)."""
-    best = jnp.argsort(-jnp.maximum(r_plus, r_minus))[:top]
+    the reward's scale). Returns (direction, that std). With `group` > 1, consecutive groups of that
+    many directions are ranked among themselves, each keeping the same share of `top`."""
+    score = -jnp.maximum(r_plus, r_minus)
+    if group == 1:
+        best = jnp.argsort(score)[:top]
+    else:
+        groups = score.shape[0] // group
+        within = jnp.argsort(score.reshape(groups, group), axis=1)[:, : top // groups]
+        best = (within + group * jnp.arange(groups)[:, None]).ravel()
     sigma = jnp.maximum(jnp.std(jnp.concatenate([r_plus[best], r_minus[best]])), 1e-6)
     return jnp.tensordot(r_plus[best] - r_minus[best], deltas[best], axes=1) / (top * sigma), sigma
 
@@ -151,7 +160,8 @@ class ARS:
 
     def perturbations(self, state: ARSState) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, Conditions]:
         """The iteration's draws: (next RNG state, N directions, 2N perturbed weights: all + then all
-        -, 2N start keys and 2N conditions: the + and - rollout of a direction share both). Public so
+        -, 2N start keys and 2N conditions: the + and - rollout of a direction share both, and so do
+        the directions of a group of `directions_per_condition`). Public so
         that another engine (benchmarks/peer_native.py) can run the very same episodes."""
         cfg = self.cfg
         rng, k_dir, k_start = jax.random.split(state.rng, 3)
@@ -162,16 +172,20 @@ class ARS:
         weights = jnp.concatenate(
             [state.weights + cfg.noise_std * deltas, state.weights - cfg.noise_std * deltas]
         )
-        starts = jax.random.split(k_start, n)
+        group = cfg.directions_per_condition
+        starts = jax.random.split(k_start, n // group)
         # Drawn from a key folded off the starts' key, so that the task's own ranges leave every
         # other draw as it was before conditions existed.
         conditions = self.ranges.sample(
             jax.random.fold_in(k_start, 1),
-            n,
+            n // group,
             self.env.params.drop_height,
             self.env.dt,
             self.ranges.fraction(state.iteration),
             self.ranges.push_fraction(state.iteration),
+        )
+        starts, conditions = jax.tree_util.tree_map(
+            lambda x: jnp.repeat(x, group, axis=0), (starts, conditions)
         )
         both = jax.tree_util.tree_map(lambda x: jnp.concatenate([x, x]), conditions)
         return rng, deltas, weights, jnp.concatenate([starts, starts]), both
@@ -193,7 +207,9 @@ class ARS:
         )
 
         returns = out.length_steps.astype(jnp.float32)
-        ascent, sigma = ascent_direction(deltas, returns[:n], returns[n:], cfg.top_directions)
+        ascent, sigma = ascent_direction(
+            deltas, returns[:n], returns[n:], cfg.top_directions, cfg.directions_per_condition
+        )
         # optax minimises: hand it the negated ascent direction.
         updates, opt_state = self.optimizer.update(-ascent, state.opt_state, state.weights)
 

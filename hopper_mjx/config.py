@@ -76,6 +76,13 @@ class ARSConfig:
     The defaults are paper.json's: step 0.05 and noise 0.1, affordable once the search is symmetric
     (`PolicyConfig.symmetric`; the paper's 0.02 / 0.03 left plain and symmetric ARS below 1.5 s for
     thousands of episodes here).
+
+    `directions_per_condition` > 1 splits the directions into groups of that many that share one
+    start and one draw of the conditions, and takes the top directions within each group (the same
+    share of every group). With conditions drawn per direction (1, the paper's case when conditions
+    are fixed), the ranking by max(r+, r-) compares directions under different conditions: it keeps
+    the ones that drew an easy drop or no push, whose r+ and r- often both reach the horizon and
+    carry no signal, and drops the ones that met a hard condition.
     """
 
     num_directions: int = 32
@@ -83,16 +90,25 @@ class ARSConfig:
     step_size: float = 0.05
     noise_std: float = 0.1
     optimizer: str = "sgd"
+    directions_per_condition: int = 1
 
     def validate(self) -> None:
+        group = self.directions_per_condition
         checks = {
             "num_directions": 1 <= self.num_directions <= MAX_DIRECTIONS,
             "top_directions": 1 <= self.top_directions <= self.num_directions,
+            "directions_per_condition": 1 <= group <= self.num_directions,
             "step_size": self.step_size > 0,
             "noise_std": self.noise_std > 0,
             "optimizer": self.optimizer in ("sgd", "adam"),
         }
         _raise_first(checks, self)
+        groups = self.num_directions // group
+        if self.num_directions % group or (group > 1 and self.top_directions % groups):
+            raise ConfigError(
+                f"directions_per_condition: {group} must divide num_directions ({self.num_directions})"
+                f" into groups that each keep the same number of the top_directions ({self.top_directions})"
+            )
 
 
 @dataclasses.dataclass(frozen=True)

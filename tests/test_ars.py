@@ -57,6 +57,19 @@ def test_ars_step_is_the_papers_formula_on_a_hand_worked_case():
     np.testing.assert_allclose(ascent, [10 / (2 * 4.763139), 0.0, 0.0, -9 / (2 * 4.763139)], rtol=1e-5)
 
 
+def test_grouped_ranking_keeps_the_best_of_every_group():
+    """With groups of 4 directions (each group under its own conditions), top 4 of 8 keeps the best 2
+    of each group: 1 and 2 in the first, although 7 (score 8) beats both globally."""
+    r_plus = jnp.array([1.0, 5.0, 3.0, 0.0, 9.0, 9.0, 2.0, 8.0])
+    r_minus = jnp.zeros(8)
+    grouped, sigma = ascent_direction(jnp.eye(8), r_plus, r_minus, top=4, group=4)
+    kept = np.flatnonzero(np.asarray(grouped))
+    assert kept.tolist() == [1, 2, 4, 5]
+    np.testing.assert_allclose(np.asarray(grouped)[kept] * 4 * float(sigma), [5.0, 3.0, 9.0, 9.0], rtol=1e-5)
+    plain, _ = ascent_direction(jnp.eye(8), r_plus, r_minus, top=4)
+    assert np.flatnonzero(np.asarray(plain)).tolist() == [1, 4, 5, 7]
+
+
 def test_normalizer_from_centred_sums_matches_numpy():
     """What an iteration hands the normaliser (count, sums of x - mean and (x - mean)^2 around its
     current mean, in float32) gives the mean and variance numpy computes over every sample in float64."""

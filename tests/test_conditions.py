@@ -179,6 +179,26 @@ def test_ars_draws_conditions_per_direction_within_the_ranges() -> None:
     np.testing.assert_array_equal(no_push.drop_height, full.drop_height)
 
 
+def test_directions_of_a_group_share_their_start_and_conditions() -> None:
+    """`directions_per_condition` 4 of 16 directions: four groups, each with one start key and one
+    draw of the conditions for all its + and - rollouts; the groups' draws differ."""
+    env = HopperEnv(EnvParams(horizon_steps=100))
+    ranges = ConditionRanges(drop_height_m=(0.1, 1.5), push_probability=0.5, push_impulse_n_s=(1.0, 3.0))
+    cfg = ARSConfig(num_directions=16, top_directions=8, directions_per_condition=4)
+    ars = ARS(env, cfg, device_mesh(1), ranges)
+    _, _, _, starts, conditions = jax.device_get(jax.jit(ars.perturbations)(ars.init(0)))
+    groups = np.arange(32) % 16 // 4
+    for g in range(4):
+        rows = groups == g
+        assert len({tuple(k) for k in np.asarray(starts)[rows]}) == 1
+        assert len(set(conditions.drop_height[rows].tolist())) == 1
+        np.testing.assert_array_equal(
+            conditions.push_force[rows], conditions.push_force[rows][:1].repeat(8, 0)
+        )
+    assert len(set(conditions.drop_height.tolist())) == 4
+    assert len({tuple(k) for k in np.asarray(starts)}) == 4
+
+
 def test_a_height_focus_draws_that_share_of_heights_from_its_range_and_leaves_the_rest() -> None:
     ranges = ConditionRanges(drop_height_m=(0.02, 1.5), push_probability=0.5, push_impulse_n_s=(0.0, 3.0))
     key, n = jax.random.PRNGKey(2), 4000

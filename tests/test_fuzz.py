@@ -110,6 +110,7 @@ _PLAUSIBLE = {
     "env.max_speed": st.floats(0.0, 1000.0),
     "ars.num_directions": st.integers(1, 64),
     "ars.top_directions": st.integers(1, 64),
+    "ars.directions_per_condition": st.sampled_from([1, 2, 4, 8, 3, 64]),
     "policy.action_scale": st.floats(0.0, 1e-3),
     "runtime.chunk_control_steps": st.integers(1, 200),
 }
