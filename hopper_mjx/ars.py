@@ -94,20 +94,24 @@ def make_optimizer(cfg: ARSConfig) -> optax.GradientTransformation:
     return optax.adam(cfg.step_size)
 
 
-def ascent_direction(
-    deltas: jax.Array, r_plus: jax.Array, r_minus: jax.Array, top: int, group: int = 1
-) -> tuple[jax.Array, jax.Array]:
-    """ARS's update direction: the top-`top` directions by max(r+, r-), each weighted by r+ - r-,
-    divided by `top` times the std of the 2*top returns used (which makes the step size independent of
-    the reward's scale). Returns (direction, that std). With `group` > 1, consecutive groups of that
+def best_directions(r_plus: jax.Array, r_minus: jax.Array, top: int, group: int = 1) -> jax.Array:
+    """Indices of the `top` directions by max(r+, r-). With `group` > 1, consecutive groups of that
     many directions are ranked among themselves, each keeping the same share of `top`."""
     score = -jnp.maximum(r_plus, r_minus)
     if group == 1:
-        best = jnp.argsort(score)[:top]
-    else:
-        groups = score.shape[0] // group
-        within = jnp.argsort(score.reshape(groups, group), axis=1)[:, : top // groups]
-        best = (within + group * jnp.arange(groups)[:, None]).ravel()
+        return jnp.argsort(score)[:top]
+    groups = score.shape[0] // group
+    within = jnp.argsort(score.reshape(groups, group), axis=1)[:, : top // groups]
+    return (within + group * jnp.arange(groups)[:, None]).ravel()
+
+
+def ascent_direction(
+    deltas: jax.Array, r_plus: jax.Array, r_minus: jax.Array, top: int, group: int = 1
+) -> tuple[jax.Array, jax.Array]:
+    """ARS's update direction: the `best_directions`, each weighted by r+ - r-, divided by `top` times
+    the std of the 2*top returns used (which makes the step size independent of the reward's scale).
+    Returns (direction, that std)."""
+    best = best_directions(r_plus, r_minus, top, group)
     sigma = jnp.maximum(jnp.std(jnp.concatenate([r_plus[best], r_minus[best]])), 1e-6)
     return jnp.tensordot(r_plus[best] - r_minus[best], deltas[best], axes=1) / (top * sigma), sigma
 

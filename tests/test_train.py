@@ -76,6 +76,17 @@ def _write(path: Path, raw) -> str:
 
 
 @pytest.mark.parametrize(
+    "path",
+    sorted((Path(__file__).parents[1] / "experiments" / "configs").glob("*.json")),
+    ids=lambda p: p.name,
+)
+def test_every_shipped_config_is_valid(path: Path) -> None:
+    """The configs a user is pointed to load, and read back as the same config."""
+    cfg = load_config(path)
+    assert from_dict(to_dict(cfg)) == cfg
+
+
+@pytest.mark.parametrize(
     ("raw", "key"),
     [
         ({"iterationz": 3}, "iterationz: unknown key"),

@@ -1,0 +1,91 @@
+"""Which perturbation directions ARS's top-b keeps under randomised conditions: a table per iteration.
+
+ARS ranks its directions by max(r+, r-) and keeps the best `top_directions`. When each direction
+draws its own conditions (`ars.directions_per_condition` 1), that ranking compares a direction that
+drew a hard push with one that drew none. This script draws real iterations of a config around a
+policy's W (the policy's observation statistics as the normaliser), runs every rollout, and counts,
+per iteration: the directions whose + and - rollouts both stood the horizon (r+ = r-: no signal for
+the update) and those pushed at `--hard-push` N s or more, and how many of each the ranking kept.
+
+Usage: python experiments/direction_ranking.py [--config experiments/configs/robust.json]
+       [--policy policies/robust.npz] [--noise 0.1 0.03 0.01] [--iterations 2] [--seed 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from hopper_mjx import config as config_lib
+from hopper_mjx.ars import ARSState, Normalizer, best_directions
+from hopper_mjx.policy import LinearPolicy, load_policy
+from hopper_mjx.rollout import simulate
+from hopper_mjx.train import build
+
+# Far above any run's visited states, so the policy's statistics stand as they are.
+STATE_COUNT = 1e9
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", default="experiments/configs/robust.json")
+    parser.add_argument("--policy", default="policies/robust.npz")
+    parser.add_argument("--noise", type=float, nargs="+", default=[0.1, 0.03, 0.01], help="noise_std")
+    parser.add_argument("--iterations", type=int, default=2, help="iterations drawn per noise")
+    parser.add_argument("--seed", type=int, default=100, help="RNG seed of the first iteration")
+    parser.add_argument("--hard-push", type=float, default=1.5, help="N s")
+    args = parser.parse_args()
+
+    cfg = config_lib.load(args.config)
+    policy, _ = load_policy(args.policy)
+    normalizer = Normalizer(policy.mean, policy.std**2, jnp.asarray(STATE_COUNT))
+    n, top, group = cfg.ars.num_directions, cfg.ars.top_directions, cfg.ars.directions_per_condition
+    print(f"{args.config} around {args.policy}: {n} directions, top {top}, groups of {group}\n")
+    print("| noise | seed | mean length s | stood both | kept | pushed >= hard | kept |")
+    print("|---|---|---|---|---|---|---|")
+    env, base, _ = build(cfg)
+    mean, std = base.whitening(normalizer)
+
+    def act(weights: jax.Array, state) -> jax.Array:
+        return LinearPolicy(weights, mean, std, policy.action_scale)(state.obs)
+
+    @jax.jit
+    def lengths(weights: jax.Array, rngs: jax.Array, conditions) -> jax.Array:
+        steps, chunk = base.max_control_steps, base.chunk_control_steps
+        return simulate(base.mesh, env, act, weights, rngs, conditions, mean, steps, chunk).length_steps
+
+    for noise in args.noise:
+        # Only the perturbations depend on the noise; the rollouts are compiled once.
+        _, ars, _ = build(dataclasses.replace(cfg, ars=dataclasses.replace(cfg.ars, noise_std=noise)))
+        for seed in range(args.seed, args.seed + args.iterations):
+            state = ARSState(
+                weights=policy.weights,
+                normalizer=normalizer,
+                opt_state=ars.optimizer.init(policy.weights),
+                rng=jax.random.PRNGKey(seed),
+                iteration=jnp.asarray(cfg.iterations, jnp.int32),  # past any ramp: the full ranges
+                episodes=jnp.zeros((), jnp.int32),
+            )
+            _, _, weights, rngs, conditions = ars.perturbations(state)
+            returns = np.asarray(lengths(weights, rngs, conditions), float)
+            r_plus, r_minus = returns[:n], returns[n:]
+            kept = np.zeros(n, bool)
+            kept[np.asarray(best_directions(jnp.asarray(r_plus), jnp.asarray(r_minus), top, group))] = True
+            stood = (r_plus >= cfg.env.horizon_steps) & (r_minus >= cfg.env.horizon_steps)
+            impulse = (
+                np.linalg.norm(np.asarray(conditions.push_force[:n]), axis=1) * cfg.conditions.push_duration_s
+            )
+            hard = impulse >= args.hard_push - 1e-6
+            print(
+                f"| {noise:g} | {seed} | {returns.mean() * env.dt:.1f} | {stood.sum()}/{n} | "
+                f"{(stood & kept).sum()} | {hard.sum()}/{n} | {(hard & kept).sum()} |",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
