@@ -22,8 +22,7 @@ import numpy as np
 
 from hopper_mjx import config as config_lib
 from hopper_mjx.ars import ARSState, Normalizer, best_directions
-from hopper_mjx.policy import LinearPolicy, load_policy
-from hopper_mjx.rollout import simulate
+from hopper_mjx.policy import load_policy
 from hopper_mjx.train import build
 
 # Far above any run's visited states, so the policy's statistics stand as they are.
@@ -48,18 +47,10 @@ def main() -> None:
     print("| noise | seed | mean length s | stood both | kept | pushed >= hard | kept |")
     print("|---|---|---|---|---|---|---|")
     env, base, _ = build(cfg)
-    mean, std = base.whitening(normalizer)
-
-    def act(weights: jax.Array, state) -> jax.Array:
-        return LinearPolicy(weights, mean, std, policy.action_scale)(state.obs)
-
-    @jax.jit
-    def lengths(weights: jax.Array, rngs: jax.Array, conditions) -> jax.Array:
-        steps, chunk = base.max_control_steps, base.chunk_control_steps
-        return simulate(base.mesh, env, act, weights, rngs, conditions, mean, steps, chunk).length_steps
+    # Only the perturbations depend on the noise; the rollouts are compiled once.
+    lengths = jax.jit(lambda w, r, c: base.rollouts(normalizer, w, r, c).length_steps)
 
     for noise in args.noise:
-        # Only the perturbations depend on the noise; the rollouts are compiled once.
         _, ars, _ = build(dataclasses.replace(cfg, ars=dataclasses.replace(cfg.ars, noise_std=noise)))
         for seed in range(args.seed, args.seed + args.iterations):
             state = ARSState(

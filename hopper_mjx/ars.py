@@ -28,7 +28,7 @@ from hopper_mjx.conditions import ConditionRanges, Conditions
 from hopper_mjx.config import ARSConfig, PolicyConfig, RuntimeConfig
 from hopper_mjx.env import HopperEnv
 from hopper_mjx.policy import LinearPolicy
-from hopper_mjx.rollout import Policy, control_steps, simulate
+from hopper_mjx.rollout import Policy, RolloutStats, control_steps, simulate
 from hopper_mjx.symmetry import equivariant_projection, symmetric_statistics
 
 STD_FLOOR = 1e-3
@@ -198,17 +198,7 @@ class ARS:
         cfg, env = self.cfg, self.env
         n = cfg.num_directions
         rng, deltas, weights, rngs, conditions = self.perturbations(state)
-        out = simulate(
-            self.mesh,
-            env,
-            self._policy(state.normalizer),
-            weights,
-            rngs,
-            conditions,
-            state.normalizer.mean,
-            self.max_control_steps,
-            self.chunk_control_steps,
-        )
+        out = self.rollouts(state.normalizer, weights, rngs, conditions)
 
         returns = out.length_steps.astype(jnp.float32)
         ascent, sigma = ascent_direction(
@@ -248,6 +238,24 @@ class ARS:
             "update_skipped": ~healthy,
         }
         return new_state, metrics
+
+    def rollouts(
+        self, normalizer: Normalizer, weights: jax.Array, rngs: jax.Array, conditions: Conditions
+    ) -> RolloutStats:
+        """The episodes of perturbed `weights` (from `perturbations`), acting on observations whitened
+        by `normalizer`. Public so that a study (experiments/direction_ranking.py) runs an iteration's
+        very rollouts."""
+        return simulate(
+            self.mesh,
+            self.env,
+            self._policy(normalizer),
+            weights,
+            rngs,
+            conditions,
+            normalizer.mean,
+            self.max_control_steps,
+            self.chunk_control_steps,
+        )
 
     def _policy(self, normalizer: Normalizer) -> Policy:
         mean, std = self.whitening(normalizer)
