@@ -121,20 +121,10 @@ def main() -> None:
                     continue  # the LQR reads the true state and has no 10-minute row
                 folder = out / name / engine / experiment
                 t0 = time.perf_counter()
-                if experiment == "long":
-                    long = dataclasses.replace(params, horizon_steps=ev.LONG_HORIZON_STEPS)
-                    evaluator = ev.build_evaluator(long, engine)
-                    ev.run_experiment("long", evaluator, policy, folder, args.long_episodes, args.seed)
-                else:
-                    run = ev.EXPERIMENTS[experiment].run
-                    run(
-                        ev.build_evaluator(params, engine),
-                        policy,
-                        folder,
-                        args.episodes,
-                        args.seed,
-                        controllers=(controller,),
-                    )
+                horizon = ev.EXPERIMENTS[experiment].horizon_steps or params.horizon_steps
+                evaluator = ev.build_evaluator(dataclasses.replace(params, horizon_steps=horizon), engine)
+                episodes = args.long_episodes if experiment == "long" else args.episodes
+                ev.run_experiment(experiment, evaluator, policy, folder, episodes, args.seed, (controller,))
                 print(f"{name} {engine} {experiment}: {time.perf_counter() - t0:.0f} s", flush=True)
     print(write_table(out, names, ("mjx", "native")))
 

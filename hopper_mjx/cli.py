@@ -225,12 +225,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
     out = Path(args.out)
     names = list(ev.EXPERIMENTS) if args.experiment == "all" else [args.experiment]
+    alone = args.experiment != "all" and not ev.EXPERIMENTS[args.experiment].takes_controllers
+    if alone and args.controllers not in (None, ["policy"]):
+        raise UsageError(f"--controllers: {args.experiment} runs the policy alone")
     for name in names:
         experiment = ev.EXPERIMENTS[name]
         horizon = args.horizon_steps or experiment.horizon_steps or env_params.horizon_steps
         evaluator = ev.build_evaluator(dataclasses.replace(env_params, horizon_steps=horizon), args.engine)
         t0 = time.perf_counter()
-        table = ev.run_experiment(name, evaluator, policy, out, args.episodes, args.seed)
+        controllers = args.controllers if experiment.takes_controllers else None
+        table = ev.run_experiment(name, evaluator, policy, out, args.episodes, args.seed, controllers)
         print(
             f"{name} ({args.engine}): {time.perf_counter() - t0:.0f} s, horizon {evaluator.horizon_s:g} s, "
             f"outputs in {out}"
@@ -363,6 +367,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--horizon-steps",
         type=int,
         help="episode horizon in simulation steps (default: the policy's task; long: 600000)",
+    )
+    p.add_argument(
+        "--controllers",
+        nargs="+",
+        choices=ev.CONTROLLERS,
+        help="which controllers the sweeps run (default: each sweep's own, e.g. policy lqr zero for "
+        "heights); `--controllers policy` skips the baselines",
     )
     p.set_defaults(func=_cmd_evaluate)
     return parser

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 from pathlib import Path
 
@@ -226,3 +227,26 @@ def test_cli_evaluate(outputs, tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert "--episodes" in capsys.readouterr().err
     assert cli.main([*args[:2], str(tmp_path / "missing.npz"), *args[3:]]) == 2
     assert "no such policy file" in capsys.readouterr().err
+
+
+def test_cli_evaluate_runs_only_the_named_controllers(
+    outputs, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`--controllers policy` runs the sweep without its baselines, with the same episodes as the full
+    sweep (the module's heights, so the compiled batch is shared); an experiment that runs the policy
+    alone refuses another controller before anything is simulated."""
+    heights = ev.Experiment(functools.partial(ev.heights_experiment, heights=HEIGHTS), EPISODES)
+    monkeypatch.setitem(ev.EXPERIMENTS, "heights", heights)
+    path = tmp_path / "policy.npz"
+    save_policy(path, _policy(), to_dict(dataclasses.replace(TrainConfig(), env=PARAMS)), {})
+    out = tmp_path / "out"
+    args = ["evaluate", "--policy", str(path), "--out", str(out), "--horizon-steps", str(HORIZON)]
+    assert cli.main([*args, "--experiment", "heights", "--controllers", "policy"]) == 0
+    rows = _read_csv(out / "heights.csv")
+    full = _read_csv(outputs[0] / "heights.csv")
+    assert {r["controller"] for r in full} == set(ev.CONTROLLERS)
+    assert rows == [r for r in full if r["controller"] == "policy"]
+    capsys.readouterr()
+    assert cli.main([*args, "--experiment", "frames", "--controllers", "lqr"]) == 2
+    assert "--controllers: frames runs the policy alone" in capsys.readouterr().err
+    assert not (out / "frames.csv").exists()

@@ -467,12 +467,14 @@ def frames_experiment(
 @dataclasses.dataclass(frozen=True)
 class Experiment:
     """One entry of the registry: how to run it, its default episode count, the horizon it runs for
-    (None: the task's own), and the condition column whose breaking points the command line prints."""
+    (None: the task's own), the condition column whose breaking points the command line prints, and
+    whether it compares controllers (a sweep) or runs the policy alone."""
 
     run: Callable[..., list[dict[str, Any]]]
     episodes: int | None
     horizon_steps: int | None = None
     breaking_column: str | None = None
+    takes_controllers: bool = True
 
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -482,16 +484,28 @@ EXPERIMENTS: dict[str, Experiment] = {
     "push": Experiment(push_experiment, 10, breaking_column="impulse_n_s"),
     "parameters": Experiment(parameters_experiment, 10),
     "sensors": Experiment(sensors_experiment, 10),
-    "long": Experiment(long_experiment, 4, horizon_steps=LONG_HORIZON_STEPS),
-    "frames": Experiment(frames_experiment, None),
+    "long": Experiment(long_experiment, 4, horizon_steps=LONG_HORIZON_STEPS, takes_controllers=False),
+    "frames": Experiment(frames_experiment, None, takes_controllers=False),
 }
 
 
 def run_experiment(
-    name: str, evaluator: AnyEvaluator, policy: LinearPolicy, out: Path, episodes: int | None, seed: int
+    name: str,
+    evaluator: AnyEvaluator,
+    policy: LinearPolicy,
+    out: Path,
+    episodes: int | None,
+    seed: int,
+    controllers: Sequence[str] | None = None,
 ) -> list[dict[str, Any]]:
-    """Run EXPERIMENTS[name] with `episodes` (None: its default; `frames` shows one episode)."""
+    """Run EXPERIMENTS[name] with `episodes` (None: its default; `frames` shows one episode) for
+    `controllers` (None: the experiment's own; `long` and `frames` run the policy alone)."""
     experiment = EXPERIMENTS[name]
-    if experiment.episodes is None:
-        return experiment.run(evaluator, policy, out, seed=seed)
-    return experiment.run(evaluator, policy, out, episodes=episodes or experiment.episodes, seed=seed)
+    kwargs: dict[str, Any] = {"seed": seed}
+    if experiment.episodes is not None:
+        kwargs["episodes"] = episodes or experiment.episodes
+    if controllers is not None and experiment.takes_controllers:
+        kwargs["controllers"] = tuple(controllers)
+    elif controllers is not None and tuple(controllers) != ("policy",):
+        raise ValueError(f"{name} runs the policy alone, not {', '.join(controllers)}")
+    return experiment.run(evaluator, policy, out, **kwargs)
