@@ -44,6 +44,17 @@ SCALE_FIELDS = (
     "motor_speed_scale",
 )
 
+VARIED_FIELDS = (
+    "drop_height",
+    "perturbation_scale",
+    "hold",
+    *SCALE_FIELDS,
+    "position_noise_m",
+    "velocity_noise_m_s",
+    "latency_steps",
+)
+"""The conditions `ConditionRanges.vary_probability` leaves at the task's value: all but the push."""
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -203,7 +214,10 @@ class ConditionRanges:
     `push_impulse_n_s` (N s) spread evenly over `push_duration_s`, starting at a time uniform in
     `push_time_s`, in a uniformly drawn horizontal direction. With probability
     `drop_height_focus_probability` a rollout's drop height comes from `drop_height_focus_m` instead
-    of `drop_height_m`: training can oversample the heights a policy finds hardest.
+    of `drop_height_m`: training can oversample the heights a policy finds hardest. Each condition
+    but the push (which has its own probability) is drawn from its range with probability
+    `vary_probability`, and is the task's own otherwise, each condition independently of the others:
+    below 1, fewer rollouts meet every hard condition at once.
     """
 
     drop_height_m: tuple[float, float] | None = None
@@ -227,6 +241,7 @@ class ConditionRanges:
     ramp_start_iteration: int = 0
     ramp_iterations: int = 0
     push_ramp: tuple[int, int] | None = None
+    vary_probability: float = 1.0
 
     def validate(self) -> None:
         if self.drop_height_m is not None:
@@ -249,6 +264,8 @@ class ConditionRanges:
         _range("position_noise_m", self.position_noise_m, 0.0, 1.0)
         _range("velocity_noise_m_s", self.velocity_noise_m_s, 0.0, 10.0)
         _range("latency_steps", self.latency_steps, 0, MAX_LATENCY_STEPS)
+        if not 0.0 <= self.vary_probability <= 1.0:
+            raise ValueError(f"vary_probability: {self.vary_probability!r} must be in [0, 1]")
         for name in ("ramp_start_iteration", "ramp_iterations"):
             if not 0 <= getattr(self, name) <= 1_000_000:
                 raise ValueError(f"{name}: {getattr(self, name)!r} must be in [0, 1000000]")
@@ -318,6 +335,13 @@ class ConditionRanges:
             drop_height=jnp.where(focused, uniform(self.drop_height_focus_m), drawn.drop_height)
         )
         nominal = Conditions.nominal(drop_height, n)
+        varied = jax.random.bernoulli(next(keys), self.vary_probability, (len(VARIED_FIELDS), n))
+        drawn = drawn.replace(
+            **{
+                name: jnp.where(varied[i], getattr(drawn, name), getattr(nominal, name))
+                for i, name in enumerate(VARIED_FIELDS)
+            }
+        )
 
         def toward(task: jax.Array, value: jax.Array, how_far: jax.Array | float = fraction) -> jax.Array:
             moved = task + how_far * (value - task)

@@ -20,7 +20,15 @@ import pytest
 from hopper_mjx import cli
 from hopper_mjx import evaluate as ev
 from hopper_mjx.ars import ARS
-from hopper_mjx.conditions import MAX_LATENCY_STEPS, ConditionRanges, Conditions, native_model, push
+from hopper_mjx.conditions import (
+    MAX_LATENCY_STEPS,
+    SCALE_FIELDS,
+    VARIED_FIELDS,
+    ConditionRanges,
+    Conditions,
+    native_model,
+    push,
+)
 from hopper_mjx.config import ARSConfig, ConfigError, TrainConfig, from_dict, to_dict
 from hopper_mjx.env import EnvParams, HopperEnv, load_model
 from hopper_mjx.policy import LinearPolicy
@@ -216,6 +224,37 @@ def test_a_height_focus_draws_that_share_of_heights_from_its_range_and_leaves_th
     np.testing.assert_array_equal(focused.push_start_step, plain.push_start_step)
 
 
+def test_vary_probability_leaves_that_share_of_each_condition_at_the_task_and_keeps_the_rest() -> None:
+    """Below 1, each condition (not the push) of a row is either the full draw's value or the task's,
+    independently per condition, about `vary_probability` of the rows the former."""
+    ranges = dataclasses.replace(
+        ConditionRanges(**{name: (0.8, 1.2) for name in SCALE_FIELDS}),
+        drop_height_m=(0.02, 1.5),
+        perturbation_scale=(0.0, 2.0),
+        hold=(2, 10),
+        push_probability=0.5,
+        push_impulse_n_s=(0.0, 3.0),
+        position_noise_m=(0.0001, 0.001),
+        velocity_noise_m_s=(0.001, 0.01),
+        latency_steps=(1, 2),
+    )
+    key, n = jax.random.PRNGKey(3), 4000
+    full = jax.device_get(ranges.sample(key, n, 1.0, 1e-3))
+    some = jax.device_get(dataclasses.replace(ranges, vary_probability=0.3).sample(key, n, 1.0, 1e-3))
+    task = jax.device_get(Conditions.nominal(1.0, n))
+    kept = []
+    for name in VARIED_FIELDS:
+        value, drawn, nominal = (np.asarray(getattr(c, name)) for c in (some, full, task))
+        varied = value == drawn
+        assert not (drawn == nominal).any(), name  # every full draw differs from the task here
+        np.testing.assert_array_equal(value[~varied], nominal[~varied])
+        assert 0.27 < varied.mean() < 0.33, name
+        kept.append(varied)
+    assert abs(np.corrcoef(kept[0], kept[1])[0, 1]) < 0.05  # drawn independently per condition
+    for name in ("push_start_step", "push_end_step", "push_force"):
+        np.testing.assert_array_equal(getattr(some, name), getattr(full, name))
+
+
 def test_both_engines_agree_under_changed_conditions() -> None:
     """The LQR on MJX and on native MuJoCo under a push, heavier links, weaker cables and slower
     motors (each its own condition): the same episode lengths to within a step, and they differ."""
@@ -250,6 +289,7 @@ def test_both_engines_agree_under_changed_conditions() -> None:
         ("push_ramp", [40, -1]),
         ("drop_height_focus_m", [0.5, 0.2]),
         ("drop_height_focus_probability", -0.1),
+        ("vary_probability", 1.5),
     ],
 )
 def test_bad_condition_ranges_name_the_key(key: str, value, tmp_path, capsys) -> None:
