@@ -140,12 +140,16 @@ class EvaluationConfig:
     Every `every` iterations (and at the end) the policy is evaluated on `episodes` seeded drops, under
     conditions drawn from the config's ranges. `stop_when_solved` > 0 ends the run, as if its budget
     were spent, after that many consecutive evaluations in which at least `SOLVED_SUCCESS` of the
-    episodes reached the horizon (0: never).
+    episodes reached the horizon (0: never). With `same_episodes` every evaluation runs the same
+    seeded episodes (starts and conditions), so that under randomised conditions the evaluations,
+    and the best policy picked from them, compare policies rather than draws; by default each
+    evaluation draws its own.
     """
 
     every: int = 10
     episodes: int = 10
     stop_when_solved: int = 0
+    same_episodes: bool = False
 
     def validate(self) -> None:
         checks = {

@@ -144,6 +144,12 @@ class Step:
     last: bool
 
 
+def evaluation_key(cfg: TrainConfig, iteration: int) -> jax.Array:
+    """The key of the evaluation after `iteration`: its starts, noise and (folded in) conditions."""
+    key = jax.random.PRNGKey(cfg.seed + 1)
+    return key if cfg.evaluation.same_episodes else jax.random.fold_in(key, iteration)
+
+
 def iterate(
     cfg: TrainConfig,
     env: HopperEnv,
@@ -155,7 +161,6 @@ def iterate(
     """The ARS iterations from `train_state` to the end of the run, one Step each; touches no file.
     `solved_evals` continues a count of consecutive solved evaluations (a resumed run's). Each
     evaluation draws its episodes' conditions from the config's ranges, as training does."""
-    eval_key = jax.random.PRNGKey(cfg.seed + 1)
     draw_conditions = jax.jit(
         lambda key: cfg.conditions.sample(key, cfg.evaluation.episodes, cfg.env.drop_height, env.dt)
     )
@@ -165,7 +170,7 @@ def iterate(
         return
 
     def evaluation_inputs(state: ARSState, it: int) -> tuple[LinearPolicy, jax.Array, Any]:
-        key = jax.random.fold_in(eval_key, it)
+        key = evaluation_key(cfg, it)
         return ars.policy(state), key, jax.device_get(draw_conditions(jax.random.fold_in(key, 1)))
 
     compiling = _compile_in_background(evaluate, *evaluation_inputs(train_state.state, first))

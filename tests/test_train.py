@@ -239,6 +239,33 @@ def test_the_evaluation_is_compiled_beside_the_first_iteration_and_only_once():
     assert compiles == [False]
 
 
+def test_same_episodes_evaluates_every_policy_on_the_same_draw():
+    """With `evaluation.same_episodes` each evaluation of a run gets the same key (its starts and
+    conditions); by default each draws its own. The evaluate function sees the keys."""
+
+    class Recording:
+        def __init__(self, evaluate):
+            self.evaluate, self.keys = evaluate, []
+
+        def lower(self, *args):
+            return self.evaluate.lower(*args)
+
+        def __call__(self, policy, key, conditions):
+            self.keys.append(np.asarray(key))
+            return self.evaluate(policy, key, conditions)
+
+    env, ars, evaluate = build(TINY)
+    keys = {}
+    for same in (False, True):
+        cfg = dataclasses.replace(TINY, evaluation=dataclasses.replace(TINY.evaluation, same_episodes=same))
+        recording = Recording(evaluate)
+        steps = list(iterate(cfg, env, ars, recording, start(ars, cfg.seed)))
+        assert sum("eval/success" in s.row for s in steps) == len(recording.keys) == 2
+        keys[same] = recording.keys
+    assert not np.array_equal(*keys[False])
+    np.testing.assert_array_equal(*keys[True])
+
+
 def test_run_folder_round_trips_metrics_checkpoints_and_policies(tmp_path):
     _, ars, _ = build(TINY)
     progress = start(ars, TINY.seed)
