@@ -225,9 +225,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
     out = Path(args.out)
     names = list(ev.EXPERIMENTS) if args.experiment == "all" else [args.experiment]
-    alone = args.experiment != "all" and not ev.EXPERIMENTS[args.experiment].takes_controllers
-    if alone and args.controllers not in (None, ["policy"]):
-        raise UsageError(f"--controllers: {args.experiment} runs the policy alone")
+    if args.experiment != "all":
+        try:
+            ev.check_controllers(args.experiment, args.controllers)
+        except ValueError as err:
+            raise UsageError(f"--controllers: {err}") from None
     for name in names:
         experiment = ev.EXPERIMENTS[name]
         horizon = args.horizon_steps or experiment.horizon_steps or env_params.horizon_steps

@@ -504,8 +504,14 @@ def run_experiment(
     kwargs: dict[str, Any] = {"seed": seed}
     if experiment.episodes is not None:
         kwargs["episodes"] = episodes or experiment.episodes
+    check_controllers(name, controllers)
     if controllers is not None and experiment.takes_controllers:
         kwargs["controllers"] = tuple(controllers)
-    elif controllers is not None and tuple(controllers) != ("policy",):
-        raise ValueError(f"{name} runs the policy alone, not {', '.join(controllers)}")
     return experiment.run(evaluator, policy, out, **kwargs)
+
+
+def check_controllers(name: str, controllers: Sequence[str] | None) -> None:
+    """ValueError when EXPERIMENTS[name] runs the policy alone and `controllers` names another."""
+    other = controllers is not None and tuple(controllers) != ("policy",)
+    if other and not EXPERIMENTS[name].takes_controllers:
+        raise ValueError(f"{name} runs the policy alone, not {', '.join(controllers)}")
