@@ -11,7 +11,8 @@ whitened by the running mean and std of every state visited in the rollouts. Wit
 num_directions` only the best b directions, ranked by max(r+, r-), enter the update (V1-t / V2-t);
 under randomised conditions, `directions_per_condition` ranks them within groups that share a start
 and a draw of the conditions, so that a direction is compared with others that met the same drop.
-The update direction is scaled by the standard deviation of the 2b returns used and applied through an
+The update direction is scaled by the standard deviation of the 2b returns used (or, with
+`returns_std_within_groups`, of their deviations from each group's mean) and applied through an
 optax optimiser (plain SGD with the step size reproduces the paper's update exactly).
 """
 
@@ -106,13 +107,24 @@ def best_directions(r_plus: jax.Array, r_minus: jax.Array, top: int, group: int 
 
 
 def ascent_direction(
-    deltas: jax.Array, r_plus: jax.Array, r_minus: jax.Array, top: int, group: int = 1
+    deltas: jax.Array,
+    r_plus: jax.Array,
+    r_minus: jax.Array,
+    top: int,
+    group: int = 1,
+    std_within_groups: bool = False,
 ) -> tuple[jax.Array, jax.Array]:
     """ARS's update direction: the `best_directions`, each weighted by r+ - r-, divided by `top` times
     the std of the 2*top returns used (which makes the step size independent of the reward's scale).
-    Returns (direction, that std)."""
+    With `std_within_groups`, that std is taken around each group's own mean return, so that returns
+    which differ between groups only by their conditions (a push at 2 s or at 15 s) do not shrink the
+    step. Returns (direction, that std)."""
     best = best_directions(r_plus, r_minus, top, group)
-    sigma = jnp.maximum(jnp.std(jnp.concatenate([r_plus[best], r_minus[best]])), 1e-6)
+    used = jnp.stack([r_plus[best], r_minus[best]])
+    if std_within_groups:
+        per_group = used.reshape(2, r_plus.shape[0] // group, -1)
+        used = per_group - per_group.mean(axis=(0, 2), keepdims=True)
+    sigma = jnp.maximum(jnp.std(used), 1e-6)
     return jnp.tensordot(r_plus[best] - r_minus[best], deltas[best], axes=1) / (top * sigma), sigma
 
 
@@ -202,7 +214,12 @@ class ARS:
 
         returns = out.length_steps.astype(jnp.float32)
         ascent, sigma = ascent_direction(
-            deltas, returns[:n], returns[n:], cfg.top_directions, cfg.directions_per_condition
+            deltas,
+            returns[:n],
+            returns[n:],
+            cfg.top_directions,
+            cfg.directions_per_condition,
+            cfg.returns_std_within_groups,
         )
         # optax minimises: hand it the negated ascent direction.
         updates, opt_state = self.optimizer.update(-ascent, state.opt_state, state.weights)

@@ -83,6 +83,11 @@ class ARSConfig:
     are fixed), the ranking by max(r+, r-) compares directions under different conditions: it keeps
     the ones that drew an easy drop or no push, whose r+ and r- often both reach the horizon and
     carry no signal, and drops the ones that met a hard condition.
+
+    `returns_std_within_groups` (groups only) divides the step by the std of the used returns around
+    their group's mean instead of around the mean of all: when the groups' conditions spread the
+    returns (pushes at 2-15 s end episodes seconds apart), the std of all returns measures that
+    spread, not the differences between directions that the step is made of, and shrinks the step.
     """
 
     num_directions: int = 32
@@ -91,6 +96,7 @@ class ARSConfig:
     noise_std: float = 0.1
     optimizer: str = "sgd"
     directions_per_condition: int = 1
+    returns_std_within_groups: bool = False
 
     def validate(self) -> None:
         group = self.directions_per_condition
@@ -108,6 +114,11 @@ class ARSConfig:
             raise ConfigError(
                 f"directions_per_condition: {group} must divide num_directions ({self.num_directions})"
                 f" into groups that each keep the same number of the top_directions ({self.top_directions})"
+            )
+        if self.returns_std_within_groups and group == 1:
+            raise ConfigError(
+                "returns_std_within_groups: true needs groups (directions_per_condition > 1): a group of"
+                " one direction has only its own two returns"
             )
 
 

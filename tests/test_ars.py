@@ -70,6 +70,27 @@ def test_grouped_ranking_keeps_the_best_of_every_group():
     assert np.flatnonzero(np.asarray(plain)).tolist() == [1, 4, 5, 7]
 
 
+def test_std_within_groups_ignores_what_the_groups_conditions_add_to_every_return():
+    """Two groups of 4 whose returns differ only by 1000 (group 2 met a later push): top 2 of each are
+    directions 1, 2 and 5, 6, and the returns used, [5, 3, 0, 0] in each group around its mean 2, have
+    std sqrt(18 / 4). The std of all returns is about 500: the paper's step is 200 times shorter."""
+    r_plus = jnp.array([1.0, 5.0, 3.0, 0.0, 1001.0, 1005.0, 1003.0, 1000.0])
+    r_minus = jnp.array([0.0] * 4 + [1000.0] * 4)
+    within, sigma = ascent_direction(jnp.eye(8), r_plus, r_minus, top=4, group=4, std_within_groups=True)
+    assert abs(float(sigma) - np.sqrt(18 / 4)) < 1e-5
+    expected = np.array([0, 5, 3, 0, 0, 5, 3, 0]) / (4 * np.sqrt(18 / 4))
+    np.testing.assert_allclose(within, expected, rtol=1e-5)
+    plain, plain_sigma = ascent_direction(jnp.eye(8), r_plus, r_minus, top=4, group=4)
+    assert 490 < float(plain_sigma) < 510
+    np.testing.assert_allclose(plain * float(plain_sigma), within * float(sigma), rtol=1e-5)
+    # Groups with equal mean returns: both stds are the same.
+    level = jnp.concatenate([r_plus[:4], r_plus[:4]]), jnp.zeros(8)
+    same, same_sigma = ascent_direction(jnp.eye(8), *level, top=4, group=4, std_within_groups=True)
+    both, both_sigma = ascent_direction(jnp.eye(8), *level, top=4, group=4)
+    assert abs(float(same_sigma) - float(both_sigma)) < 1e-5
+    np.testing.assert_allclose(same, both, rtol=1e-6)
+
+
 def test_normalizer_from_centred_sums_matches_numpy():
     """What an iteration hands the normaliser (count, sums of x - mean and (x - mean)^2 around its
     current mean, in float32) gives the mean and variance numpy computes over every sample in float64."""

@@ -96,6 +96,7 @@ def test_every_shipped_config_is_valid(path: Path) -> None:
         ({"ars": {"directions_per_condition": 5}}, "ars.directions_per_condition: 5 must divide"),
         ({"ars": {"directions_per_condition": 16, "top_directions": 3}}, "ars.directions_per_condition"),
         ({"ars": {"directions_per_condition": 0}}, "ars.directions_per_condition"),
+        ({"ars": {"returns_std_within_groups": True}}, "ars.returns_std_within_groups: true needs groups"),
         ({"env": {"control_frequency_hz": 300.0}}, "env.control_frequency_hz"),
         ({"env": {"horizon_steps": 1.5}}, "env.horizon_steps: expected int"),
         ({"policy": {"normalize_observations": 1}}, "policy.normalize_observations: expected bool"),
