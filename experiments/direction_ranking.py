@@ -5,7 +5,9 @@ draws its own conditions (`ars.directions_per_condition` 1), that ranking compar
 drew a hard push with one that drew none. This script draws real iterations of a config around a
 policy's W (the policy's observation statistics as the normaliser), runs every rollout, and counts,
 per iteration: the directions whose + and - rollouts both stood the horizon (r+ = r-: no signal for
-the update) and those pushed at `--hard-push` N s or more, and how many of each the ranking kept.
+the update) and those pushed at `--hard-push` N s or more, and how many of each the ranking kept,
+and the std of the returns the update is divided by: around the mean of all (the paper's) and around
+each group's mean (`ars.returns_std_within_groups`; the same with groups of one).
 
 Usage: python experiments/direction_ranking.py [--config experiments/configs/robust.json]
        [--policy policies/robust.npz] [--noise 0.1 0.03 0.01] [--iterations 2] [--seed 100]
@@ -21,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hopper_mjx import config as config_lib
-from hopper_mjx.ars import ARSState, Normalizer, best_directions
+from hopper_mjx.ars import ARSState, Normalizer, ascent_direction, best_directions
 from hopper_mjx.policy import load_policy
 from hopper_mjx.train import build
 
@@ -44,8 +46,11 @@ def main() -> None:
     normalizer = Normalizer(policy.mean, policy.std**2, jnp.asarray(STATE_COUNT))
     n, top, group = cfg.ars.num_directions, cfg.ars.top_directions, cfg.ars.directions_per_condition
     print(f"{args.config} around {args.policy}: {n} directions, top {top}, groups of {group}\n")
-    print("| noise | seed | mean length s | stood both | kept | pushed >= hard | kept |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| noise | seed | mean length s | stood both | kept | pushed >= hard | kept"
+        " | std of all, within groups (s) |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     env, base, _ = build(cfg)
     # Only the perturbations depend on the noise; the rollouts are compiled once.
     lengths = jax.jit(lambda w, r, c: base.rollouts(normalizer, w, r, c).length_steps)
@@ -71,9 +76,17 @@ def main() -> None:
                 np.linalg.norm(np.asarray(conditions.push_force[:n]), axis=1) * cfg.conditions.push_duration_s
             )
             hard = impulse >= args.hard_push - 1e-6
+            stds = [
+                float(
+                    ascent_direction(jnp.eye(n), jnp.asarray(r_plus), jnp.asarray(r_minus), top, group, w)[1]
+                )
+                * env.dt
+                for w in (False, group > 1)
+            ]
             print(
                 f"| {noise:g} | {seed} | {returns.mean() * env.dt:.1f} | {stood.sum()}/{n} | "
-                f"{(stood & kept).sum()} | {hard.sum()}/{n} | {(hard & kept).sum()} |",
+                f"{(stood & kept).sum()} | {hard.sum()}/{n} | {(hard & kept).sum()} | "
+                f"{stds[0]:.2f}, {stds[1]:.2f} |",
                 flush=True,
             )
 
