@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from hopper_mjx.conditions import ConditionRanges, Conditions
+from hopper_mjx.conditions import ConditionRanges, Conditions, linear_ramp
 from hopper_mjx.config import ARSConfig, PolicyConfig, RuntimeConfig
 from hopper_mjx.env import HopperEnv
 from hopper_mjx.policy import LinearPolicy
@@ -174,6 +174,13 @@ class ARS:
         )
         return self.replicate(state)
 
+    def noise_std(self, iteration: jax.Array) -> jax.Array:
+        """The perturbations' std at `iteration` (`ARSConfig.noise_std_end`, `noise_decay`)."""
+        cfg = self.cfg
+        if cfg.noise_std_end is None:
+            return jnp.asarray(cfg.noise_std)
+        return cfg.noise_std + linear_ramp(iteration, *cfg.noise_decay) * (cfg.noise_std_end - cfg.noise_std)
+
     def perturbations(self, state: ARSState) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, Conditions]:
         """The iteration's draws: (next RNG state, N directions, 2N perturbed weights: all + then all
         -, 2N start keys and 2N conditions: the + and - rollout of a direction share both, and so do
@@ -185,9 +192,8 @@ class ARS:
         deltas = jax.random.normal(k_dir, (n, *state.weights.shape))
         if self.project is not None:
             deltas = self.project(deltas)
-        weights = jnp.concatenate(
-            [state.weights + cfg.noise_std * deltas, state.weights - cfg.noise_std * deltas]
-        )
+        noise = self.noise_std(state.iteration)
+        weights = jnp.concatenate([state.weights + noise * deltas, state.weights - noise * deltas])
         group = cfg.directions_per_condition
         starts = jax.random.split(k_start, n // group)
         # Drawn from a key folded off the starts' key, so that the task's own ranges leave every
@@ -251,6 +257,7 @@ class ARS:
             "sim_steps": out.length_steps.sum(),
             "sim_steps_computed": out.computed_steps.sum(),
             "sigma_returns": sigma,
+            "noise_std": self.noise_std(state.iteration),
             "diverged_episodes": out.diverged.sum(),
             "update_skipped": ~healthy,
         }

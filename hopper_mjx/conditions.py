@@ -277,13 +277,13 @@ class ConditionRanges:
     def fraction(self, iteration: jax.Array) -> jax.Array:
         """How far training's draws reach into the ranges at `iteration`: 0 (the task's own
         conditions) before `ramp_start_iteration`, then linearly up to 1 over `ramp_iterations`."""
-        return _ramp(iteration, self.ramp_start_iteration, self.ramp_iterations)
+        return linear_ramp(iteration, self.ramp_start_iteration, self.ramp_iterations)
 
     def push_fraction(self, iteration: jax.Array) -> jax.Array:
         """`fraction` for the push's force: its own ramp where `push_ramp` gives one."""
         if self.push_ramp is None:
             return self.fraction(iteration)
-        return _ramp(iteration, *self.push_ramp)
+        return linear_ramp(iteration, *self.push_ramp)
 
     @property
     def varies_parameters(self) -> bool:
@@ -357,7 +357,7 @@ class ConditionRanges:
         )
 
 
-def _ramp(iteration: jax.Array, start: int, iterations: int) -> jax.Array:
+def linear_ramp(iteration: jax.Array, start: int, iterations: int) -> jax.Array:
     """0 before `start`, then linearly up to 1 over `iterations` (1 throughout with no ramp at all)."""
     if start == 0 and iterations == 0:
         return jnp.ones(())

@@ -84,6 +84,11 @@ class ARSConfig:
     the ones that drew an easy drop or no push, whose r+ and r- often both reach the horizon and
     carry no signal, and drops the ones that met a hard condition.
 
+    `noise_std_end` (None: the noise stays `noise_std`) moves the noise linearly from `noise_std` to
+    that value over `noise_decay` [start iteration, iterations]: a large noise finds a standing policy
+    from zero, but near one it measures a much-smoothed return (every perturbed policy falls far
+    sooner than the policy itself), and a smaller one measures the policy's own neighbourhood.
+
     `returns_std_within_groups` (groups only) divides the step by the std of the used returns around
     their group's mean instead of around the mean of all: when the groups' conditions spread the
     returns (pushes at 2-15 s end episodes seconds apart), the std of all returns measures that
@@ -96,6 +101,8 @@ class ARSConfig:
     noise_std: float = 0.1
     optimizer: str = "sgd"
     directions_per_condition: int = 1
+    noise_std_end: float | None = None
+    noise_decay: tuple[int, int] = (0, 0)
     returns_std_within_groups: bool = False
 
     def validate(self) -> None:
@@ -106,6 +113,8 @@ class ARSConfig:
             "directions_per_condition": 1 <= group <= self.num_directions,
             "step_size": self.step_size > 0,
             "noise_std": self.noise_std > 0,
+            "noise_std_end": self.noise_std_end is None or self.noise_std_end > 0,
+            "noise_decay": all(0 <= v <= 1_000_000 for v in self.noise_decay),
             "optimizer": self.optimizer in ("sgd", "adam"),
         }
         _raise_first(checks, self)

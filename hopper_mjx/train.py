@@ -186,6 +186,7 @@ def iterate(
             "training/mean_length_s": float(m["mean_length_s"]),
             "training/max_length_s": float(m["max_length_s"]),
             "training/sigma_returns": float(m["sigma_returns"]),
+            "training/noise_std": float(m["noise_std"]),
             "training/diverged_episodes": int(m["diverged_episodes"]),
             "training/update_skipped": bool(m["update_skipped"]),
             "machine/sim_steps_computed": int(m["sim_steps_computed"]),

@@ -1,11 +1,16 @@
 """ARS itself: the update rule finds a known optimum, and the running normaliser is exact."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from hopper_mjx.ars import Normalizer, ascent_direction
+from hopper_mjx.ars import ARS, Normalizer, ascent_direction
+from hopper_mjx.config import ARSConfig
+from hopper_mjx.env import EnvParams, HopperEnv
+from hopper_mjx.rollout import device_mesh
 
 
 def test_ars_update_reaches_known_optimum_of_quadratic():
@@ -124,3 +129,24 @@ def test_normalizer_merge_matches_numpy_over_batches():
     np.testing.assert_allclose(norm.mean, every.mean(0), rtol=1e-5)
     np.testing.assert_allclose(norm.var, every.var(0), rtol=1e-4)
     assert float(norm.count) == len(every)
+
+
+def test_noise_decay_perturbs_by_the_noise_of_the_iteration():
+    """`noise_std_end` 0.02 over `noise_decay` [10, 20] from 0.1: the + and - rollouts' weights are
+    W +- 0.1 delta up to iteration 10, +- 0.06 delta at 20, +- 0.02 delta from 30 on; without an end,
+    0.1 throughout."""
+    env = HopperEnv(EnvParams(horizon_steps=100))
+    cfg = ARSConfig(num_directions=4, top_directions=2, noise_std_end=0.02, noise_decay=(10, 20))
+    ars = ARS(env, cfg, device_mesh(1))
+    state = ars.init(0)
+    state = dataclasses.replace(state, weights=state.weights + 0.5)
+    perturbations = jax.jit(ars.perturbations)
+    for iteration, noise in [(0, 0.1), (10, 0.1), (20, 0.06), (30, 0.02), (500, 0.02)]:
+        at = dataclasses.replace(state, iteration=jnp.asarray(iteration, jnp.int32))
+        _, deltas, weights, _, _ = perturbations(at)
+        np.testing.assert_allclose(weights[:4] - at.weights, noise * deltas, atol=1e-6)
+        np.testing.assert_allclose(weights[4:] - at.weights, -noise * deltas, atol=1e-6)
+    constant = ARS(env, ARSConfig(num_directions=4, top_directions=2), device_mesh(1))
+    late = dataclasses.replace(constant.init(0), iteration=jnp.asarray(500, jnp.int32))
+    _, deltas, weights, _, _ = jax.jit(constant.perturbations)(late)
+    np.testing.assert_allclose(weights[:4], 0.1 * deltas, atol=1e-6)

@@ -96,6 +96,8 @@ def test_every_shipped_config_is_valid(path: Path) -> None:
         ({"ars": {"directions_per_condition": 5}}, "ars.directions_per_condition: 5 must divide"),
         ({"ars": {"directions_per_condition": 16, "top_directions": 3}}, "ars.directions_per_condition"),
         ({"ars": {"directions_per_condition": 0}}, "ars.directions_per_condition"),
+        ({"ars": {"noise_std_end": 0.0}}, "ars.noise_std_end"),
+        ({"ars": {"noise_decay": [10, -1]}}, "ars.noise_decay"),
         ({"ars": {"returns_std_within_groups": True}}, "ars.returns_std_within_groups: true needs groups"),
         ({"env": {"control_frequency_hz": 300.0}}, "env.control_frequency_hz"),
         ({"env": {"horizon_steps": 1.5}}, "env.horizon_steps: expected int"),
