@@ -56,7 +56,9 @@ def main() -> None:
     lengths = jax.jit(lambda w, r, c: base.rollouts(normalizer, w, r, c).length_steps)
 
     for noise in args.noise:
-        _, ars, _ = build(dataclasses.replace(cfg, ars=dataclasses.replace(cfg.ars, noise_std=noise)))
+        _, ars, _ = build(
+            dataclasses.replace(cfg, ars=dataclasses.replace(cfg.ars, noise_std=noise, noise_std_end=None))
+        )
         for seed in range(args.seed, args.seed + args.iterations):
             state = ARSState(
                 weights=policy.weights,
