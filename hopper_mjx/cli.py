@@ -90,7 +90,7 @@ def _check_device_count(num_devices: int | str) -> None:
 
     if num_devices != "all" and int(num_devices) > len(jax.devices()):
         raise config_lib.ConfigError(
-            f"num_devices: {num_devices} requested, {len(jax.devices())} JAX devices exist"
+            f"runtime.num_devices: {num_devices} requested, {len(jax.devices())} JAX devices exist"
         )
 
 
