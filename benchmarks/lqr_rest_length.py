@@ -20,7 +20,7 @@ import time
 import mujoco
 import numpy as np
 
-from hopper_mjx.env import load_model
+from hopper_mjx.env import EnvParams, HopperTask
 from hopper_mjx.lqr import design_lqr, free_joints, rollout_native, standing_equilibrium
 
 AUTHORS_MAX = 0.0824745  # the starting rest length: the authors' motors could only shorten
@@ -64,7 +64,8 @@ def main() -> None:
     rows += [(f"drop {h:g} m, {r:g} rad/s", h, r) for h, r in DROPS]
     table = {}
     for rest_max, op in COLUMNS:
-        model = load_model(rest_max)
+        task = HopperTask(EnvParams(rest_length_max=rest_max))
+        model = task.mj_model
         act0 = model.key("drop").act.copy()
         controller = None if op is None else design_lqr(model, op)
         stance = standing_equilibrium(model, act0)
@@ -72,7 +73,7 @@ def main() -> None:
             qpos = stance if height is None else drop_position(model, height)
             axes = RATE_AXES_DEG if rate > 0.0 else RATE_AXES_DEG[:1]
             steps = [
-                rollout_native(model, controller, qpos, start_velocity(model, rate, a), act0) for a in axes
+                rollout_native(task, controller, qpos, start_velocity(model, rate, a), act0) for a in axes
             ]
             table[name, rest_max, op] = np.array(steps) * model.opt.timestep
 

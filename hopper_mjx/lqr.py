@@ -43,7 +43,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from hopper_mjx.env import State
+from hopper_mjx.env import HopperTask, State
 
 FreeJoints = tuple[tuple[int, int], tuple[int, int]]
 
@@ -313,34 +313,22 @@ def design_lqr(
     )
 
 
-def _upright(qpos: np.ndarray, frame_qadr: int, leg_qadr: int, cos_leg: float, sin_frame: float) -> bool:
-    """The env's termination test (leg tilt, frame-edge elevation) on plain floats: it runs every step."""
-    w, fx, fy, fz = qpos[frame_qadr + 3 : frame_qadr + 7].tolist()
-    _, x, y, _ = qpos[leg_qadr + 3 : leg_qadr + 7].tolist()
-    leg_cos = 1.0 - 2.0 * (x * x + y * y)
-    frame_sin = max(abs(2.0 * (fx * fz - w * fy)), abs(2.0 * (fy * fz + w * fx)))
-    return leg_cos >= cos_leg and frame_sin <= sin_frame and math.isfinite(w + fx + fy + fz + x + y)
-
-
 def rollout_native(
-    model: mujoco.MjModel,
+    task: HopperTask,
     controller: LQRController | None,
     qpos: np.ndarray,
     qvel: np.ndarray,
     act: np.ndarray,
     horizon_steps: int = 20000,
-    leg_limit_deg: float = 20.0,
-    frame_limit_deg: float = 40.0,
 ) -> int:
-    """Simulation steps the hopper stays upright under `controller` (None: motors held), natively.
+    """Simulation steps the hopper stays upright under `controller` (None: motors held), natively, on
+    `task`'s model and ended by its termination test (`HopperTask.sane` and `upright`).
 
     The command is applied every step, as the env does at its default 1 kHz; the motor limit is the
     model's ctrlrange and the rest-length limit its actrange, as in the env. A step that MuJoCo had to
     reset for a diverged acceleration counts as a fall: the reset state would look upright.
     """
-    (fq, _), (lq, _) = free_joints(model)
-    cos_leg = math.cos(math.radians(leg_limit_deg))
-    sin_frame = math.sin(math.radians(frame_limit_deg))
+    model = task.mj_model
     data = mujoco.MjData(model)
     data.qpos[:], data.qvel[:], data.act[:] = qpos, qvel, act
     for step in range(horizon_steps):
@@ -348,6 +336,6 @@ def rollout_native(
             data.ctrl[:] = controller.native_velocity(data.qpos, data.qvel, data.act)
         mujoco.mj_step(model, data)
         diverged = data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
-        if diverged or not _upright(data.qpos, fq, lq, cos_leg, sin_frame):
+        if diverged or not (task.sane(data.qpos, data.qvel, np) and task.upright(data.qpos, np)):
             return step
     return horizon_steps
