@@ -9,7 +9,8 @@ rest); a drop is the env's (both links upright, the foot's lowest point at the g
 
 The rotation axis is horizontal. The square frame makes any axis equivalent to one between 0 and 45 deg
 from a frame side, so 0, 22.5 and 45 deg span all of them; a start without rotation has no axis and is
-run once. Run: .venv/bin/python benchmarks/lqr_rest_length.py (about 90 s of one core).
+run once. Run: .venv/bin/python benchmarks/lqr_rest_length.py (6.6 min of one core here, beside
+a training run).
 """
 
 from __future__ import annotations
