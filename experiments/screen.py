@@ -82,7 +82,7 @@ def screen(path: str, episodes: int, seed: int, parameters: bool) -> tuple[list[
     for names, conditions in batches:
         lengths = evaluator.lengths_s(policy, "policy", conditions, episodes, seed)
         labels += names
-        stood += [int(n) for n in (lengths >= evaluator.horizon_s - 1e-6).sum(axis=1)]
+        stood += [int(n) for n in ev.reached(lengths, evaluator.horizon_s).sum(axis=1)]
     return labels, stood
 
 
