@@ -337,6 +337,12 @@ class HopperTask:
         """False once the simulation has blown up (NaN compares False, so it fails too)."""
         return xp.all(xp.isfinite(qpos), axis=-1) & xp.all(xp.abs(qvel) <= self.params.max_speed, axis=-1)
 
+    def standing_natively(self, d: mujoco.MjData) -> bool:
+        """The termination test after a native `mj_step`: sane and upright, and not reset by MuJoCo
+        for a diverged acceleration (the reset state would look upright)."""
+        diverged = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
+        return not diverged and bool(self.sane(d.qpos, d.qvel, np) and self.upright(d.qpos, np))
+
     def target(self, act: jax.Array, action: jax.Array, xp: Any = jnp) -> jax.Array:
         """The rest-length targets an action sets from rest lengths `act` (module docstring)."""
         if self.params.action_meaning == "change":

@@ -322,11 +322,10 @@ def rollout_native(
     horizon_steps: int = 20000,
 ) -> int:
     """Simulation steps the hopper stays upright under `controller` (None: motors held), natively, on
-    `task`'s model and ended by its termination test (`HopperTask.sane` and `upright`).
+    `task`'s model and ended by its termination test (`HopperTask.standing_natively`).
 
     The command is applied every step, as the env does at its default 1 kHz; the motor limit is the
-    model's ctrlrange and the rest-length limit its actrange, as in the env. A step that MuJoCo had to
-    reset for a diverged acceleration counts as a fall: the reset state would look upright.
+    model's ctrlrange and the rest-length limit its actrange, as in the env.
     """
     model = task.mj_model
     data = mujoco.MjData(model)
@@ -335,7 +334,6 @@ def rollout_native(
         if controller is not None:
             data.ctrl[:] = controller.native_velocity(data.qpos, data.qvel, data.act)
         mujoco.mj_step(model, data)
-        diverged = data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
-        if diverged or not (task.sane(data.qpos, data.qvel, np) and task.upright(data.qpos, np)):
+        if not task.standing_natively(data):
             return step
     return horizon_steps

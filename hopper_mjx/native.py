@@ -152,8 +152,7 @@ def control_step(
             pushing = int(conditions.push_start_step) <= steps < int(conditions.push_end_step)
             d.xfrc_applied[task.frame_body, :3] = conditions.push_force if pushing else 0.0
         mujoco.mj_step(model, d)
-        bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0
-        if bad or not (task.sane(d.qpos, d.qvel, np) and task.upright(d.qpos, np)):
+        if not task.standing_natively(d):
             return steps, False
         steps += 1
         if steps >= horizon_steps:
