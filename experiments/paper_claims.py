@@ -62,11 +62,9 @@ def main() -> None:
     )
     args = parser.parse_args()
 
-    import jax
+    from hopper_mjx import cli
 
-    from hopper_mjx.distributed import available_cores
-
-    jax.config.update("jax_num_cpu_devices", available_cores())
+    cli.prepare_jax("all")  # every core a device, the command's compilation cache, quiet collectives
     from hopper_mjx import evaluate as ev
     from hopper_mjx.config import from_dict
     from hopper_mjx.policy import load_policy

@@ -95,14 +95,9 @@ def main() -> None:
     parser.add_argument("--no-lqr", action="store_true", help="evaluate the policies only")
     args = parser.parse_args()
 
-    import jax
-
     from hopper_mjx import cli
-    from hopper_mjx.distributed import available_cores
 
-    cli.prepare_jax()  # the command's compilation cache and quiet collectives
-
-    jax.config.update("jax_num_cpu_devices", available_cores())
+    cli.prepare_jax("all")  # every core a device, the command's compilation cache, quiet collectives
     from hopper_mjx import evaluate as ev
     from hopper_mjx.config import from_dict
     from hopper_mjx.policy import load_policy

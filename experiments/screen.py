@@ -22,6 +22,7 @@ import time
 
 import numpy as np
 
+from hopper_mjx import cli
 from hopper_mjx import evaluate as ev
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import from_dict
@@ -93,6 +94,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=11)
     parser.add_argument("--no-parameters", action="store_true", help="skip the parameter cells")
     args = parser.parse_args()
+    cli.prepare_jax("all")  # every core a device, the command's compilation cache, quiet collectives
     header_done = False
     for path in args.policies:
         t0 = time.perf_counter()

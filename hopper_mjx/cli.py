@@ -47,12 +47,16 @@ def compilation_cache_dir() -> Path | None:
     return Path(base) / "hopper-mjx" / "xla"
 
 
-def prepare_jax() -> None:
+def prepare_jax(num_devices: int | str | None = None) -> None:
     """Before JAX starts: JAX's persistent compilation cache, so that a second run of the same shapes
-    skips XLA's compile (tens of seconds for an ARS iteration), and no stuck-collective warnings."""
+    skips XLA's compile (tens of seconds for an ARS iteration), and no stuck-collective warnings.
+    Scripts that start JAX themselves (`experiments/`) also pass `num_devices` ("all" or a count):
+    that many CPU cores become JAX devices, as a `hopper-mjx` command's would."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "collective_call_warn_stuck" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} {QUIET_COLLECTIVES}".strip()
+    if num_devices is not None:
+        _configure_devices(num_devices)
     folder = compilation_cache_dir()
     if folder is None:
         return
