@@ -17,7 +17,6 @@ Usage: python experiments/screen.py [--episodes 20] [--seed 11] [--no-parameters
 from __future__ import annotations
 
 import argparse
-import functools
 import time
 
 import numpy as np
@@ -26,7 +25,6 @@ from hopper_mjx import cli
 from hopper_mjx import evaluate as ev
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import from_dict
-from hopper_mjx.env import EnvParams
 from hopper_mjx.policy import load_policy
 
 HEIGHTS_M = (0.25, 0.3, 0.4, 1.0, 1.5)
@@ -66,16 +64,10 @@ def parameter_cells(evaluator: ev.AnyEvaluator) -> tuple[list[str], Conditions]:
     return list(PARAMETERS), Conditions.grid(evaluator.env.params.drop_height, len(PARAMETERS), **columns)
 
 
-@functools.cache
-def evaluator_for(params: EnvParams) -> ev.AnyEvaluator:
-    """One evaluator (and its compiled programs) for all the policies of one task."""
-    return ev.build_evaluator(params)
-
-
 def screen(path: str, episodes: int, seed: int, parameters: bool) -> tuple[list[str], list[int]]:
     """(cell labels, episodes that stood the horizon in each) of one policy file."""
     policy, raw = load_policy(path)
-    evaluator = evaluator_for(from_dict(raw).env)
+    evaluator = ev.build_evaluator(from_dict(raw).env)  # built once per task, shared by its policies
     batches = [nominal_cells(evaluator, episodes, seed)]
     if parameters:
         batches.append(parameter_cells(evaluator))
