@@ -31,6 +31,7 @@ from hopper_mjx.env import HopperEnv
 from hopper_mjx.policy import LinearPolicy
 from hopper_mjx.rollout import Policy, RolloutStats, control_steps, simulate
 from hopper_mjx.symmetry import equivariant_projection, symmetric_statistics
+from hopper_mjx.warm_start import Start
 
 STD_FLOOR = 1e-3
 """Smallest std used for whitening, in units of the raw observation. Rest lengths parked on a limit are
@@ -162,11 +163,20 @@ class ARS:
         array whose shards orbax cannot read (jax 0.10)."""
         return jax.device_put(jax.device_get(state), NamedSharding(self.mesh, PartitionSpec()))
 
-    def init(self, seed: int) -> ARSState:
+    def init(self, seed: int, start: Start | None = None) -> ARSState:
+        """The state before the first iteration: W = 0 and no statistics, or those of `start`."""
         weights = jnp.zeros((self.env.action_size, self.env.observation_size))
+        normalizer = Normalizer.create(self.env.observation_size)
+        if start is not None:
+            weights = jnp.asarray(start.weights, jnp.float32)
+            normalizer = Normalizer(
+                jnp.asarray(start.mean, jnp.float32),
+                jnp.asarray(start.var, jnp.float32),
+                jnp.asarray(start.observations, jnp.float32),
+            )
         state = ARSState(
             weights=weights,
-            normalizer=Normalizer.create(self.env.observation_size),
+            normalizer=normalizer,
             opt_state=self.optimizer.init(weights),
             rng=jax.random.PRNGKey(seed),
             iteration=jnp.zeros((), jnp.int32),

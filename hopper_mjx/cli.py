@@ -153,6 +153,11 @@ def _cmd_train(args: argparse.Namespace) -> None:
     if not (args.dry_run and cfg.runtime.distributed):  # a dry run does not wait for the other processes
         _start_jax(cfg)
         _check_device_count(cfg.runtime.num_devices)
+    if cfg.start_from is not None:  # checked before a dry run's output or --overwrite's deletion
+        from hopper_mjx.env import HopperEnv
+        from hopper_mjx.warm_start import read_start
+
+        read_start(cfg, HopperEnv(cfg.env))
     if args.dry_run:
         print(config_lib.to_json(cfg), end="")
         return

@@ -211,10 +211,13 @@ class RuntimeConfig:
 class TrainConfig:
     """A whole training run, one section per concern: the task (`env`, and the per-episode
     `conditions` it is trained under), the search (`ars`), the policy, its evaluation, and the machine
-    (`runtime`). `iterations` is the budget."""
+    (`runtime`). `iterations` is the budget. `start_from` (a path to a policy file, relative to the
+    working directory) starts the search from that policy instead of from W = 0
+    (hopper_mjx.warm_start); the file must stay there while the run may still be resumed."""
 
     seed: int = 0
     iterations: int = 100
+    start_from: str | None = None
     env: EnvParams = dataclasses.field(default_factory=EnvParams)
     conditions: ConditionRanges = dataclasses.field(default_factory=ConditionRanges)
     ars: ARSConfig = dataclasses.field(default_factory=ARSConfig)
@@ -226,6 +229,7 @@ class TrainConfig:
         checks = {
             "seed": 0 <= self.seed <= SEED_MAX,
             "iterations": 1 <= self.iterations <= INT32_MAX,
+            "start_from": self.start_from is None or (self.start_from != "" and "\0" not in self.start_from),
         }
         _raise_first(checks, self)
         self._validate_budget()

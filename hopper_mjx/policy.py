@@ -3,7 +3,9 @@
 The file holds W, the whitening mean and std, the action scale, the run's config and the task's
 interface (`HopperTask.interface`: observation order and axes, action meaning and limits, control
 rate) as JSON: enough to act without orbax, without the training code or in another simulator, and to
-know what task the policy was trained on.
+know what task the policy was trained on. Its `info` says where in its run it was taken (iteration,
+episodes, and `observations`: how many states the whitening statistics were computed from, which a
+run that starts from the file needs to keep updating them at the right pace).
 
 Format 1 files predate `env.observation_frame` and `env.action_meaning`; their configs are read with
 the behaviour of that time ("world", "change").
@@ -73,16 +75,35 @@ def save_policy(
         )
 
 
-def load_policy(path: str | Path) -> tuple[LinearPolicy, dict[str, Any]]:
-    """Read a policy file; returns the policy and the config it was trained with."""
-    path = Path(path)
+def _read_fields(path: Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as f:
-            fields = {k: f[k] for k in f.files}
+            return {k: f[k] for k in f.files}
     except FileNotFoundError:
         raise PolicyFileError(f"{path}: no such policy file") from None
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
         raise PolicyFileError(f"{path}: not a readable policy file ({err})") from None
+
+
+def load_info(path: str | Path) -> dict[str, Any]:
+    """A policy file's `info` ({} for a file without one)."""
+    path = Path(path)
+    fields = _read_fields(path)
+    if "info" not in fields:
+        return {}
+    try:
+        info = json.loads(str(fields["info"]))
+    except json.JSONDecodeError as err:
+        raise PolicyFileError(f"{path}: the stored info is not valid JSON ({err})") from None
+    if not isinstance(info, dict):
+        raise PolicyFileError(f"{path}: the stored info is not a JSON object")
+    return info
+
+
+def load_policy(path: str | Path) -> tuple[LinearPolicy, dict[str, Any]]:
+    """Read a policy file; returns the policy and the config it was trained with."""
+    path = Path(path)
+    fields = _read_fields(path)
     missing = {"weights", "mean", "std", "action_scale", "config"} - set(fields)
     if missing:
         raise PolicyFileError(f"{path}: missing fields {sorted(missing)}")

@@ -35,7 +35,7 @@ from hopper_mjx import distributed, files
 from hopper_mjx.config import TrainConfig, to_dict
 from hopper_mjx.env import HopperTask
 from hopper_mjx.plots import plot_learning_curve
-from hopper_mjx.policy import LinearPolicy, save_policy
+from hopper_mjx.policy import LinearPolicy, PolicyFileError, load_info, load_policy, save_policy
 
 log = logging.getLogger(__name__)
 
@@ -208,10 +208,30 @@ class RunFolder:
 
     # --- policies and figure ------------------------------------------------------------------------
 
-    def save_best(self, cfg: TrainConfig, task: HopperTask, best: LinearPolicy, score: float) -> None:
+    def save_best(
+        self,
+        cfg: TrainConfig,
+        task: HopperTask,
+        best: LinearPolicy,
+        score: float,
+        taken_at: dict[str, Any] | None = None,
+    ) -> None:
+        """`policy_best.npz`, its info the evaluation's mean episode length (s) and `taken_at` (the
+        iteration, episodes and observations of the state it was taken from)."""
         if self.primary:
-            info = {"eval/mean_length_s": float(score)}
+            info = {"eval/mean_length_s": float(score), **(taken_at or {})}
             save_policy(self.path / "policy_best.npz", best, to_dict(cfg), info, task.interface())
+
+    def _recorded_best_info(self, best: LinearPolicy) -> dict[str, Any]:
+        path = self.path / "policy_best.npz"
+        try:
+            saved, _ = load_policy(path)
+            info = load_info(path)
+        except PolicyFileError:
+            return {}
+        if not np.array_equal(np.asarray(saved.weights), np.asarray(best.weights, np.float32)):
+            return {}
+        return {key: info[key] for key in ("iteration", "episodes", "observations") if key in info}
 
     def export(
         self,
@@ -222,12 +242,14 @@ class RunFolder:
         best: LinearPolicy,
         best_score: float,
     ) -> None:
-        """`policy_final.npz` (with `info`: iteration, episodes, `finished`: whether the run ended by
-        its budget or by `evaluation.stop_when_solved`, not by a signal or an export) and
-        `policy_best.npz`, each with the config and the task's interface."""
+        """`policy_final.npz` (with `info`: iteration, episodes, observations, `finished`: whether the
+        run ended by its budget or by `evaluation.stop_when_solved`, not by a signal or an export) and
+        `policy_best.npz`, each with the config and the task's interface. A checkpoint knows the best
+        policy but not where in the run it was taken: that part of its info is kept from the
+        `policy_best.npz` saved then, if the file still holds that policy."""
         if self.primary:
             save_policy(self.path / "policy_final.npz", final, to_dict(cfg), info, task.interface())
-            self.save_best(cfg, task, best, best_score)
+            self.save_best(cfg, task, best, best_score, self._recorded_best_info(best))
 
     def plot(self, rows: list[Row], horizon_s: float) -> None:
         if self.primary:
@@ -242,6 +264,4 @@ class RunFolder:
         path = self.path / "policy_final.npz"
         if not path.exists():
             return False
-        with np.load(path, allow_pickle=False) as f:
-            info = json.loads(str(f["info"])) if "info" in f.files else {}
-        return bool(info.get("finished", True))
+        return bool(load_info(path).get("finished", True))

@@ -47,6 +47,7 @@ from hopper_mjx.env import EnvParams, HopperEnv
 from hopper_mjx.policy import LinearPolicy
 from hopper_mjx.rollout import device_mesh, make_evaluator
 from hopper_mjx.run_folder import Row, RunError, RunFolder, read_metrics
+from hopper_mjx.warm_start import Start, read_start
 
 MACHINE = "machine/"
 """Prefix of the metric keys that measure the machine, not the learning (see the module docstring)."""
@@ -118,9 +119,20 @@ class TrainState:
     best_score: jax.Array
 
 
-def start(ars: ARS, seed: int) -> TrainState:
-    state = ars.init(seed)
+def start(ars: ARS, seed: int, first: Start | None = None) -> TrainState:
+    state = ars.init(seed, first)
     return TrainState(state, ars.policy(state), ars.replicate(jnp.asarray(-1.0)))
+
+
+def taken_at(state: ARSState) -> dict[str, Any]:
+    """Where in its run a policy of `state` was taken, for its file's info: the iteration, the
+    episodes, and the number of states behind its whitening statistics (what a run that starts from
+    the file, `TrainConfig.start_from`, needs)."""
+    return {
+        "iteration": int(state.iteration),
+        "episodes": int(state.episodes),
+        "observations": float(state.normalizer.count),
+    }
 
 
 def solved_in_a_row(rows: list[Row]) -> int:
@@ -225,7 +237,7 @@ def _compile_in_background(function: Callable[..., Any], *args: Any) -> threadin
 def _export(
     run: RunFolder, cfg: TrainConfig, env: HopperEnv, ars: ARS, p: TrainState, finished: bool
 ) -> None:
-    info = {"iteration": int(p.state.iteration), "episodes": int(p.state.episodes), "finished": finished}
+    info = {**taken_at(p.state), "finished": finished}
     run.export(cfg, env, ars.policy(p.state), info, p.best, float(p.best_score))
 
 
@@ -253,10 +265,10 @@ def train(
     progress: Callable[[Row, TrainConfig], None] | None = None,
 ) -> list[Row]:
     """Train (or continue) the run in `out_dir`; returns all metric rows of the run."""
+    env, ars, evaluate = build(cfg)
+    now = start(ars, cfg.seed, read_start(cfg, env))
     run = RunFolder(out_dir)  # every process runs the loop; process 0 alone writes files
     run.start(cfg, resume)
-    env, ars, evaluate = build(cfg)
-    now = start(ars, cfg.seed)
     rows: list[Row] = []
     restored = run.restore(now) if resume else None
     if restored is not None:
@@ -274,7 +286,7 @@ def train(
                 run.append(step.row)
                 rows.append(step.row)
                 if step.new_best:
-                    run.save_best(cfg, env, now.best, float(now.best_score))
+                    run.save_best(cfg, env, now.best, float(now.best_score), taken_at(now.state))
                 if it % cfg.runtime.checkpoint_every == 0 or step.last:
                     run.save_checkpoint(it, now)
                 if progress is not None:
