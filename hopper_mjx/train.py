@@ -4,7 +4,8 @@
 policy every `evaluation.every` iterations and stops at the iteration budget or when
 `evaluation.stop_when_solved` consecutive evaluations met config.SOLVED_SUCCESS. `train` adds what a
 run on disk needs (`hopper_mjx.run_folder`): config and metrics files, orbax checkpoints, the best and
-final policies, resuming, and stopping cleanly on a signal.
+final policies, resuming, and stopping cleanly on a signal. A run starts from W = 0, or from the
+policy file that `TrainConfig.start_from` names (hopper_mjx.warm_start).
 
 Resuming restores the newest checkpoint that reads back whole, drops metric rows written after it, and
 continues: because all randomness flows from the checkpointed RNG state and the seed, the resumed run

@@ -17,9 +17,10 @@ from hopper_mjx.config import MOVED_KEYS, TrainConfig, from_dict, to_dict
 from hopper_mjx.config import load as load_config
 from hopper_mjx.env import HopperTask
 from hopper_mjx.plots import plot_learning_curve
-from hopper_mjx.policy import LinearPolicy, load_policy
+from hopper_mjx.policy import LinearPolicy, load_info, load_policy, save_policy
 from hopper_mjx.run_folder import RENAMED_METRICS, RunFolder, read_metrics
 from hopper_mjx.train import build, iterate, start, train
+from hopper_mjx.warm_start import read_start
 
 QUICK = Path(__file__).resolve().parent.parent / "experiments" / "configs" / "quick.json"
 SHIPPED = Path(__file__).resolve().parent.parent / "policies" / "paper.npz"
@@ -36,6 +37,16 @@ def test_run_writes_its_outputs(uninterrupted):
     assert policy.weights.shape == (8, 44) and np.any(np.asarray(policy.weights) != 0)
     assert (out / "policy_best.npz").exists() and (out / "learning_curve.png").stat().st_size > 1000
     assert all(0 < r["training/mean_length_s"] < 1.0 for r in rows), rows
+    observed = sum(r["training/sim_steps"] for r in rows)  # every state of every rollout is whitened
+    assert load_info(out / "policy_final.npz") == {
+        "iteration": 4,
+        "episodes": 16,
+        "observations": observed,
+        "finished": True,
+    }
+    best = load_info(out / "policy_best.npz")  # taken at an evaluation: iteration 2 or 4
+    assert best["iteration"] in (2, 4) and best["episodes"] == 4 * best["iteration"]
+    assert best["observations"] == sum(r["training/sim_steps"] for r in rows[: best["iteration"]])
 
 
 def test_export_command_writes_the_checkpoints_policy(uninterrupted, tmp_path, capsys):
@@ -90,6 +101,8 @@ def test_every_shipped_config_is_valid(path: Path) -> None:
     ("raw", "key"),
     [
         ({"iterationz": 3}, "iterationz: unknown key"),
+        ({"start_from": ""}, "start_from: value '' is out of range"),
+        ({"start_from": 3}, "start_from: expected str or null"),
         ({"env": {"drop_height": -1.0}}, "env.drop_height"),
         ({"ars": {"num_directions": "many"}}, "ars.num_directions: expected int"),
         ({"ars": {"top_directions": 64, "num_directions": 8}}, "ars.top_directions"),
@@ -292,3 +305,70 @@ def test_run_folder_round_trips_metrics_checkpoints_and_policies(tmp_path):
         run.export(TINY, env, ars.policy(restored.state), {"finished": finished}, restored.best, 1.5)
         assert run.is_finished() == finished
     assert load_policy(run.path / "policy_best.npz")[0].weights.shape == (8, 44)
+
+
+def test_a_run_started_from_a_policy_file_acts_as_that_policy(uninterrupted):
+    """`start_from`: the first state's policy is the file's (W rescaled to another action scale) and
+    its whitening statistics go on from the file's count of states."""
+    out, _ = uninterrupted
+    path = out / "policy_final.npz"
+    cfg = dataclasses.replace(
+        TINY, start_from=str(path), policy=dataclasses.replace(TINY.policy, action_scale=0.03)
+    )
+    env, ars, _ = build(cfg)
+    first = start(ars, cfg.seed, read_start(cfg, env)).state
+    filed, _ = load_policy(path)
+    starting = ars.policy(first)
+    np.testing.assert_allclose(starting.weights * 0.03, filed.weights * filed.action_scale, rtol=1e-6)
+    np.testing.assert_array_equal(starting.mean, filed.mean)
+    np.testing.assert_allclose(starting.std, filed.std, rtol=1e-6)
+    assert float(first.normalizer.count) == load_info(path)["observations"]
+
+
+def test_fine_tuning_the_shipped_policy_stands_from_its_first_evaluation(uninterrupted, tmp_path):
+    """Two iterations of TINY's short task started from policies/paper.npz: its first evaluation
+    stands every episode for the whole horizon, where the same two iterations from zero do not."""
+    cfg = dataclasses.replace(TINY, iterations=2, start_from=str(SHIPPED))
+    rows = train(cfg, tmp_path)
+    from_zero = uninterrupted[1][1]
+    assert rows[-1]["eval/success"] == 1.0 > from_zero["eval/success"], (rows, from_zero)
+
+
+def _policy_file(path: Path, env: dict | None = None, info: dict | None = None, weights=None) -> str:
+    policy = LinearPolicy(
+        np.zeros((8, 44)) if weights is None else weights, np.full(44, 0.1), np.full(44, 2.0), 0.01
+    )
+    config = to_dict(dataclasses.replace(TINY))
+    config["env"].update(env or {})
+    save_policy(path, policy, config, {"observations": 1000.0} if info is None else info)
+    return str(path)
+
+
+@pytest.mark.parametrize(
+    ("make", "policy", "message"),
+    [
+        (lambda d: str(d / "none.npz"), {}, "no such policy file"),
+        (lambda d: _policy_file(d / "p.npz", env={"observation_frame": "world"}), {}, "observation_frame"),
+        (lambda d: _policy_file(d / "p.npz", info={}), {}, "info.observations"),
+        (lambda d: _policy_file(d / "p.npz"), {"normalize_observations": False}, "whitens"),
+        (
+            lambda d: _policy_file(d / "p.npz", weights=np.random.default_rng(0).normal(size=(8, 44))),
+            {},
+            "symmetry",
+        ),
+    ],
+    ids=["missing", "other-frame", "no-count", "whitening", "asymmetric"],
+)
+def test_a_start_file_that_does_not_fit_exits_2_naming_start_from(
+    uninterrupted, tmp_path, capsys, make, policy, message
+):
+    """Before anything is written or deleted, even with --overwrite on an existing run."""
+    run = tmp_path / "run"
+    shutil.copytree(uninterrupted[0], run)
+    raw = to_dict(dataclasses.replace(TINY, policy=dataclasses.replace(TINY.policy, **policy)))
+    raw["start_from"] = make(tmp_path)
+    config = _write(tmp_path / "c.json", raw)
+    assert cli.main(["train", "--config", config, "--out", str(run), "--overwrite"]) == 2
+    err = capsys.readouterr().err
+    assert "config error: start_from:" in err and message in err and err.count("\n") == 1, err
+    assert (run / "metrics.jsonl").read_text() == (uninterrupted[0] / "metrics.jsonl").read_text()
