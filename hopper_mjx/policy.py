@@ -85,19 +85,21 @@ def _read_fields(path: Path) -> dict[str, np.ndarray]:
         raise PolicyFileError(f"{path}: not a readable policy file ({err})") from None
 
 
+def _json_object(path: Path, fields: dict[str, np.ndarray], name: str) -> dict[str, Any]:
+    try:
+        value = json.loads(str(fields[name]))
+    except json.JSONDecodeError as err:
+        raise PolicyFileError(f"{path}: the stored {name} is not valid JSON ({err})") from None
+    if not isinstance(value, dict):
+        raise PolicyFileError(f"{path}: the stored {name} is not a JSON object")
+    return value
+
+
 def load_info(path: str | Path) -> dict[str, Any]:
     """A policy file's `info` ({} for a file without one)."""
     path = Path(path)
     fields = _read_fields(path)
-    if "info" not in fields:
-        return {}
-    try:
-        info = json.loads(str(fields["info"]))
-    except json.JSONDecodeError as err:
-        raise PolicyFileError(f"{path}: the stored info is not valid JSON ({err})") from None
-    if not isinstance(info, dict):
-        raise PolicyFileError(f"{path}: the stored info is not a JSON object")
-    return info
+    return _json_object(path, fields, "info") if "info" in fields else {}
 
 
 def load_policy(path: str | Path) -> tuple[LinearPolicy, dict[str, Any]]:
@@ -120,12 +122,7 @@ def load_policy(path: str | Path) -> tuple[LinearPolicy, dict[str, Any]]:
     scale = fields["action_scale"]
     if scale.shape != () or not np.isfinite(scale) or scale <= 0:
         raise PolicyFileError(f"{path}: action_scale must be one positive number, got {scale!r}")
-    try:
-        config = json.loads(str(fields["config"]))
-    except json.JSONDecodeError as err:
-        raise PolicyFileError(f"{path}: the stored config is not valid JSON ({err})") from None
-    if not isinstance(config, dict):
-        raise PolicyFileError(f"{path}: the stored config is not a JSON object")
+    config = _json_object(path, fields, "config")
     version = fields.get("format_version", np.int64(1))
     if version.shape == () and version.dtype.kind in "iu" and int(version) < 2:
         env = config.get("env", {})

@@ -24,7 +24,7 @@ from hopper_mjx import cli
 from hopper_mjx.ars import ARS
 from hopper_mjx.config import to_dict
 from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, HopperEnv
-from hopper_mjx.policy import LinearPolicy, PolicyFileError, load_policy, save_policy
+from hopper_mjx.policy import LinearPolicy, PolicyFileError, load_info, load_policy, save_policy
 from hopper_mjx.rollout import device_mesh
 from hopper_mjx.run_folder import RunFolder, read_metrics
 from hopper_mjx.train import TrainingInterrupted, TrainState, build, start, train
@@ -168,8 +168,9 @@ def test_ctrl_c_or_sigterm_finishes_the_iteration_writes_a_checkpoint_and_says_h
     assert f"{name}: stopped after iteration 3, checkpoint written" in err
     assert f"continue with: hopper-mjx train --config {run.parent / 'tiny.json'} --out {run} --resume" in err
     assert _metric_lines(run) == [1, 2, 3] and checkpoint_steps(run) == [2, 3]
-    with np.load(run / "policy_final.npz") as f:
-        assert json.loads(str(f["info"])) == {"iteration": 3, "episodes": 12, "finished": False}
+    observed = sum(r["training/sim_steps"] for r in read_metrics(run / "metrics.jsonl"))
+    info = {"iteration": 3, "episodes": 12, "observations": observed, "finished": False}
+    assert load_info(run / "policy_final.npz") == info
     assert (run / "policy_best.npz").exists() and not RunFolder(run).is_finished()
     _same_run(run, train(TINY, run, resume=True), uninterrupted)
 
