@@ -22,13 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from hopper_mjx import cli
 from hopper_mjx import config as config_lib
-from hopper_mjx.ars import ARSState, Normalizer, ascent_direction, best_directions
-from hopper_mjx.policy import load_policy
+from hopper_mjx.ars import ascent_direction, best_directions
 from hopper_mjx.train import build
-
-# Far above any run's visited states, so the policy's statistics stand as they are.
-STATE_COUNT = 1e9
+from hopper_mjx.warm_start import read_start
 
 
 def main() -> None:
@@ -40,10 +38,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=100, help="RNG seed of the first iteration")
     parser.add_argument("--hard-push", type=float, default=1.5, help="N s")
     args = parser.parse_args()
+    cli.prepare_jax("all")  # every core a device, the command's compilation cache, quiet collectives
 
-    cfg = config_lib.load(args.config)
-    policy, _ = load_policy(args.policy)
-    normalizer = Normalizer(policy.mean, policy.std**2, jnp.asarray(STATE_COUNT))
+    cfg = dataclasses.replace(config_lib.load(args.config), start_from=args.policy)
     n, top, group = cfg.ars.num_directions, cfg.ars.top_directions, cfg.ars.directions_per_condition
     print(f"{args.config} around {args.policy}: {n} directions, top {top}, groups of {group}\n")
     print(
@@ -52,6 +49,8 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|")
     env, base, _ = build(cfg)
+    around = read_start(cfg, env)  # the policy's W and whitening statistics, as a run from it starts
+    normalizer = base.init(args.seed, around).normalizer
     # Only the perturbations depend on the noise; the rollouts are compiled once.
     lengths = jax.jit(lambda w, r, c: base.rollouts(normalizer, w, r, c).length_steps)
 
@@ -60,14 +59,8 @@ def main() -> None:
             dataclasses.replace(cfg, ars=dataclasses.replace(cfg.ars, noise_std=noise, noise_std_end=None))
         )
         for seed in range(args.seed, args.seed + args.iterations):
-            state = ARSState(
-                weights=policy.weights,
-                normalizer=normalizer,
-                opt_state=ars.optimizer.init(policy.weights),
-                rng=jax.random.PRNGKey(seed),
-                iteration=jnp.asarray(cfg.iterations, jnp.int32),  # past any ramp: the full ranges
-                episodes=jnp.zeros((), jnp.int32),
-            )
+            past_ramps = jnp.asarray(cfg.iterations, jnp.int32)  # the full ranges
+            state = dataclasses.replace(ars.init(seed, around), iteration=past_ramps)
             _, _, weights, rngs, conditions = ars.perturbations(state)
             returns = np.asarray(lengths(weights, rngs, conditions), float)
             r_plus, r_minus = returns[:n], returns[n:]

@@ -25,6 +25,7 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from hopper_mjx import cli
 from hopper_mjx import evaluate as ev
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import from_dict
@@ -94,6 +95,7 @@ def main() -> None:
     parser.add_argument("--scatter-height", type=float, default=0.3, help="drop height of the scatter plot")
     parser.add_argument("--out", default="docs/results/landing_contact.png")
     args = parser.parse_args()
+    cli.prepare_jax("all")  # every core a device, the command's compilation cache, quiet collectives
     if args.scatter_height not in args.heights:
         parser.error(f"--scatter-height {args.scatter_height:g} is not one of --heights")
     at = args.heights.index(args.scatter_height)

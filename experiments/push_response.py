@@ -23,6 +23,7 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from hopper_mjx import cli
 from hopper_mjx import evaluate as ev
 from hopper_mjx.conditions import Conditions, push
 from hopper_mjx.config import from_dict
@@ -133,6 +134,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the episodes' starts")
     parser.add_argument("--out", default="docs/results/push_response.png")
     args = parser.parse_args()
+    cli.prepare_jax("all")  # every core a device, the command's compilation cache, quiet collectives
 
     settings = (args.impulses, args.directions, args.push_time, args.after, args.engine, args.seed)
     runs = {Path(p).stem: traces(p, *settings) for p in args.policies}
