@@ -15,7 +15,7 @@ from hopper_mjx import cli
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import MOVED_KEYS, TrainConfig, from_dict, to_dict
 from hopper_mjx.config import load as load_config
-from hopper_mjx.env import HopperTask
+from hopper_mjx.env import HopperEnv, HopperTask
 from hopper_mjx.plots import plot_learning_curve
 from hopper_mjx.policy import LinearPolicy, load_info, load_policy, save_policy
 from hopper_mjx.run_folder import RENAMED_METRICS, RunFolder, read_metrics
@@ -91,10 +91,14 @@ def _write(path: Path, raw) -> str:
     sorted((Path(__file__).parents[1] / "experiments" / "configs").glob("*.json")),
     ids=lambda p: p.name,
 )
-def test_every_shipped_config_is_valid(path: Path) -> None:
-    """The configs a user is pointed to load, and read back as the same config."""
+def test_every_shipped_config_is_valid(path: Path, monkeypatch) -> None:
+    """The configs a user is pointed to load, and read back as the same config; one that starts from
+    a shipped policy file finds it from the repository's root, and that file fits it."""
     cfg = load_config(path)
     assert from_dict(to_dict(cfg)) == cfg
+    if cfg.start_from is not None:
+        monkeypatch.chdir(path.parents[2])
+        assert read_start(cfg, HopperEnv(cfg.env)).observations > 0
 
 
 @pytest.mark.parametrize(
