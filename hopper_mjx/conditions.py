@@ -209,7 +209,9 @@ class ConditionRanges:
     `fraction`) trains on the task's own conditions until `ramp_start_iteration`, then widens the
     draws linearly to the full ranges over `ramp_iterations`; evaluations always draw from the
     full ranges. `push_ramp` [start iteration, iterations] gives the push's force a ramp of its own
-    (None: the same ramp), so that a curriculum can teach pushes before the other conditions. A
+    (None: the same ramp), so that a curriculum can teach pushes before the other conditions; it
+    rises from `push_ramp_from` of the full force (0 by default), so that a run started from a
+    policy that already stands smaller pushes does not spend its first iterations on them. A
     rollout is pushed with probability `push_probability`, once, with an impulse uniform in
     `push_impulse_n_s` (N s) spread evenly over `push_duration_s`, starting at a time uniform in
     `push_time_s`, in a uniformly drawn horizontal direction. With probability
@@ -241,6 +243,7 @@ class ConditionRanges:
     ramp_start_iteration: int = 0
     ramp_iterations: int = 0
     push_ramp: tuple[int, int] | None = None
+    push_ramp_from: float = 0.0
     vary_probability: float = 1.0
 
     def validate(self) -> None:
@@ -273,6 +276,10 @@ class ConditionRanges:
             raise ValueError(
                 f"push_ramp: {list(self.push_ramp)!r} must be [start, iterations], each in [0, 1000000]"
             )
+        if not 0.0 <= self.push_ramp_from <= 1.0:
+            raise ValueError(f"push_ramp_from: {self.push_ramp_from!r} must be in [0, 1]")
+        if self.push_ramp_from > 0.0 and self.push_ramp is None:
+            raise ValueError("push_ramp_from: needs a push_ramp of its own to start from")
 
     def fraction(self, iteration: jax.Array) -> jax.Array:
         """How far training's draws reach into the ranges at `iteration`: 0 (the task's own
@@ -280,10 +287,11 @@ class ConditionRanges:
         return linear_ramp(iteration, self.ramp_start_iteration, self.ramp_iterations)
 
     def push_fraction(self, iteration: jax.Array) -> jax.Array:
-        """`fraction` for the push's force: its own ramp where `push_ramp` gives one."""
+        """`fraction` for the push's force: its own ramp, from `push_ramp_from`, where `push_ramp`
+        gives one."""
         if self.push_ramp is None:
             return self.fraction(iteration)
-        return linear_ramp(iteration, *self.push_ramp)
+        return self.push_ramp_from + (1.0 - self.push_ramp_from) * linear_ramp(iteration, *self.push_ramp)
 
     @property
     def varies_parameters(self) -> bool:

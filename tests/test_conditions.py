@@ -171,6 +171,10 @@ def test_ars_draws_conditions_per_direction_within_the_ranges() -> None:
     pushes_first = dataclasses.replace(ranges, ramp_iterations=10, push_ramp=(0, 0))
     assert float(pushes_first.fraction(0)) == 0.0 and float(pushes_first.push_fraction(0)) == 1.0
     assert float(dataclasses.replace(ranges, push_ramp=(40, 20)).push_fraction(50)) == 0.5
+    # A ramp from 60% of the force: 0.6 up to its start, 0.8 halfway, 1 from its end.
+    from_part = dataclasses.replace(ranges, push_ramp=(10, 20), push_ramp_from=0.6)
+    fractions = [round(float(from_part.push_fraction(i)), 6) for i in (0, 10, 20, 30, 99)]
+    assert fractions == [0.6, 0.6, 0.8, 1.0, 1.0]
     ramped = ARS(env, ARSConfig(num_directions=4, top_directions=4), device_mesh(1), pushes_first)
     first = jax.device_get(jax.jit(ramped.perturbations)(ramped.init(0))[4])
     assert np.abs(first.push_force).max() > 0
@@ -287,6 +291,8 @@ def test_both_engines_agree_under_changed_conditions() -> None:
         ("friction_scale", "1.0"),
         ("sensor_noise", 0.1),
         ("push_ramp", [40, -1]),
+        ("push_ramp_from", 1.5),
+        ("push_ramp_from", 0.5),
         ("drop_height_focus_m", [0.5, 0.2]),
         ("drop_height_focus_probability", -0.1),
         ("vary_probability", 1.5),
