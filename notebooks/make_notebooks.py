@@ -169,7 +169,9 @@ ROBUST = [
         "# Two policies side by side: the paper's and the robust one\n\n`policies/paper.npz` was trained on "
         "the paper's task (1 m drop, 1000 Hz); `policies/robust.npz` under randomised conditions (drop "
         "height, control rate, pushes, model parameters, sensor noise and latency: "
-        "`experiments/configs/robust.json`). Both are one static linear map W from 44 observations to 8 "
+        "`experiments/configs/robust.json`), then with a push in every rollout "
+        "(`experiments/configs/robust_stage2.json`, started from the first stage's "
+        "`policies/robust_stage1.npz`). Both are one static linear map W from 44 observations to 8 "
         "cable targets. Below: one drop of each, phase by phase; cable tensions and rest lengths over time; "
         "and how often each stands as the conditions get harder.",
     ),
