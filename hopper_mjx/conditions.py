@@ -211,7 +211,7 @@ class ConditionRanges:
     full ranges. `push_ramp` [start iteration, iterations] gives the push's force a ramp of its own
     (None: the same ramp), so that a curriculum can teach pushes before the other conditions; it
     rises from `push_ramp_from` of the full force (0 by default), so that a run started from a
-    policy that already stands smaller pushes does not spend its first iterations on them. A
+    policy that already stands smaller pushes can begin its ramp there. A
     rollout is pushed with probability `push_probability`, once, with an impulse uniform in
     `push_impulse_n_s` (N s) spread evenly over `push_duration_s`, starting at a time uniform in
     `push_time_s`, in a uniformly drawn horizontal direction. With probability
