@@ -216,6 +216,7 @@ class ARS:
             self.ranges.fraction(state.iteration),
             self.ranges.push_fraction(state.iteration),
         )
+        conditions = self.ranges.ended_after_push(conditions, self.env.dt)
         starts, conditions = jax.tree_util.tree_map(
             lambda x: jnp.repeat(x, group, axis=0), (starts, conditions)
         )

@@ -55,6 +55,9 @@ VARIED_FIELDS = (
 )
 """The conditions `ConditionRanges.vary_probability` leaves at the task's value: all but the push."""
 
+NO_END_STEP = 2**31 - 1
+"""`Conditions.end_step` of an episode that runs to the horizon."""
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -64,7 +67,8 @@ class Conditions:
     step `push_start_step` up to `push_end_step`. Noise is one standard deviation, added to every
     observation the policy reads: `position_noise_m` to the rest lengths and node positions,
     `velocity_noise_m_s` to the node velocities; `latency_steps` delays that observation by whole
-    control steps (up to MAX_LATENCY_STEPS)."""
+    control steps (up to MAX_LATENCY_STEPS). The episode ends at simulation step `end_step` as it
+    would at the horizon, if that comes first (training's `ConditionRanges.stop_after_push_s`)."""
 
     drop_height: Any
     perturbation_scale: Any
@@ -81,6 +85,7 @@ class Conditions:
     position_noise_m: Any
     velocity_noise_m_s: Any
     latency_steps: Any
+    end_step: Any
 
     @classmethod
     def nominal(cls, drop_height: float, n: int | None = None, xp: Any = jnp) -> Conditions:
@@ -101,6 +106,7 @@ class Conditions:
             position_noise_m=full(0.0, xp.float32),
             velocity_noise_m_s=full(0.0, xp.float32),
             latency_steps=full(0, xp.int32),
+            end_step=full(NO_END_STEP, xp.int32),
         )
 
     @classmethod
@@ -219,7 +225,10 @@ class ConditionRanges:
     of `drop_height_m`: training can oversample the heights a policy finds hardest. Each condition
     but the push (which has its own probability) is drawn from its range with probability
     `vary_probability`, and is the task's own otherwise, each condition independently of the others:
-    below 1, fewer rollouts meet every hard condition at once.
+    below 1, fewer rollouts meet every hard condition at once. `stop_after_push_s` (None: never)
+    ends a pushed training rollout that long after its push (`ended_after_push`): whether it
+    recovers is known by then, and the rest of its 20 s would cost as much simulation again.
+    Evaluations run every episode to the horizon.
     """
 
     drop_height_m: tuple[float, float] | None = None
@@ -245,6 +254,7 @@ class ConditionRanges:
     push_ramp: tuple[int, int] | None = None
     push_ramp_from: float = 0.0
     vary_probability: float = 1.0
+    stop_after_push_s: float | None = None
 
     def validate(self) -> None:
         if self.drop_height_m is not None:
@@ -280,6 +290,8 @@ class ConditionRanges:
             raise ValueError(f"push_ramp_from: {self.push_ramp_from!r} must be in [0, 1]")
         if self.push_ramp_from > 0.0 and self.push_ramp is None:
             raise ValueError("push_ramp_from: needs a push_ramp of its own to start from")
+        if self.stop_after_push_s is not None and not 0.0 < self.stop_after_push_s <= 1e6:
+            raise ValueError(f"stop_after_push_s: {self.stop_after_push_s!r} must be null or in (0, 1e6] s")
 
     def fraction(self, iteration: jax.Array) -> jax.Array:
         """How far training's draws reach into the ranges at `iteration`: 0 (the task's own
@@ -292,6 +304,14 @@ class ConditionRanges:
         if self.push_ramp is None:
             return self.fraction(iteration)
         return self.push_ramp_from + (1.0 - self.push_ramp_from) * linear_ramp(iteration, *self.push_ramp)
+
+    def ended_after_push(self, c: Conditions, dt: float) -> Conditions:
+        """Training rollouts `c` (from `sample`) under `stop_after_push_s`: a pushed row's `end_step`
+        comes that long after its push ends (a push ramped to zero force still counts)."""
+        if self.stop_after_push_s is None:
+            return c
+        end = c.push_end_step + round(self.stop_after_push_s / dt)
+        return c.replace(end_step=jnp.where(c.push_end_step > 0, end, c.end_step))
 
     @property
     def varies_parameters(self) -> bool:
@@ -336,6 +356,7 @@ class ConditionRanges:
             position_noise_m=uniform(self.position_noise_m),
             velocity_noise_m_s=uniform(self.velocity_noise_m_s),
             latency_steps=integers(self.latency_steps),
+            end_step=jnp.full((n,), NO_END_STEP, jnp.int32),
         )
         # Drawn last, so that the keys of every other draw are those of configs without a focus.
         focused = jax.random.bernoulli(next(keys), self.drop_height_focus_probability, (n,))
@@ -362,6 +383,7 @@ class ConditionRanges:
             push_start_step=drawn.push_start_step,
             push_end_step=drawn.push_end_step,
             push_force=toward(nominal.push_force, drawn.push_force, push_how_far),
+            end_step=drawn.end_step,
         )
 
 

@@ -471,7 +471,7 @@ class HopperEnv(HopperTask):
             diverged = diverged | (alive & ~sane)
             alive = alive & sane & self.upright(data.qpos)
             steps = steps + alive.astype(jnp.int32)
-            alive = alive & (steps < self.params.horizon_steps)
+            alive = alive & (steps < jnp.minimum(self.params.horizon_steps, c.end_step))
             return (data, alive, diverged, steps), None
 
         alive0 = ~state.done & action_ok

@@ -143,9 +143,11 @@ def control_step(
     ctrlrange; the episode's push (`conditions`) acts on the frame while it lasts; `model` is the
     episode's (its parameter scales applied), the task's by default. A step that leaves the hopper
     tilted past a limit or diverged (non-finite or too fast a state, or MuJoCo's own reset after a bad
-    acceleration) ends the episode, as does the horizon.
+    acceleration) ends the episode, as does the horizon (or the conditions' `end_step`).
     """
     model = task.mj_model if model is None else model
+    if conditions is not None:
+        horizon_steps = min(horizon_steps, int(conditions.end_step))
     for _ in range(task.action_repeat):
         d.ctrl[:] = (target - d.act) / task.dt
         if conditions is not None:

@@ -1,9 +1,10 @@
 """Per-episode conditions: drawn per rollout, applied by the environment, the same on both engines.
 
-One batch of six rows from one seed and one fixed action sequence, on an environment that reads masses
-per row (one compile): nominal, both masses x0.8, x1.2, a push, a latency, sensor noise. Rows that
-differ only in what the policy reads (latency, noise) must move exactly as the nominal row does, since
-the actions are fixed; the pushed row exactly until its push starts.
+One batch of seven rows from one seed and one fixed action sequence, on an environment that reads
+masses per row (one compile): nominal, both masses x0.8, x1.2, a push, a latency, sensor noise, an
+early end. Rows that differ only in what the policy reads (latency, noise) must move exactly as the
+nominal row does, since the actions are fixed; the pushed row exactly until its push starts, the
+early-ended row until its end step.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from hopper_mjx import evaluate as ev
 from hopper_mjx.ars import ARS
 from hopper_mjx.conditions import (
     MAX_LATENCY_STEPS,
+    NO_END_STEP,
     SCALE_FIELDS,
     VARIED_FIELDS,
     ConditionRanges,
@@ -37,30 +39,38 @@ from hopper_mjx.rollout import device_mesh
 STEPS = 600  # a 5 cm drop lands at about 0.1 s; the push starts at 0.3 s
 PUSH_START_STEP = 300
 LATENCY = 3
+END_STEP = 350
 NOISE = (0.001, 0.01)  # m, m/s
 
 
 @pytest.fixture(scope="module")
 def batch_run():
-    """(env, conditions, per-step qpos, and while the nominal row is upright: sensed and true obs)."""
+    """(env, conditions, per-step qpos and done, and while the nominal row is upright: sensed and true
+    obs)."""
     env = HopperEnv(EnvParams(drop_height=0.05, start_tilt_deg=0.0, start_ang_vel=0.0), vary_parameters=True)
     base = Conditions.grid(
-        0.05, 6, frame_mass_scale=[1, 0.8, 1.2, 1, 1, 1], leg_mass_scale=[1, 0.8, 1.2, 1, 1, 1]
+        0.05, 7, frame_mass_scale=[1, 0.8, 1.2, 1, 1, 1, 1], leg_mass_scale=[1, 0.8, 1.2, 1, 1, 1, 1]
     )
     pushed = push(
-        base, np.array([0, 0, 0, 2.0, 0, 0]), np.full(6, PUSH_START_STEP * env.dt), np.zeros(6), 0.1, env.dt
+        base,
+        np.array([0, 0, 0, 2.0, 0, 0, 0]),
+        np.full(7, PUSH_START_STEP * env.dt),
+        np.zeros(7),
+        0.1,
+        env.dt,
     )
     conditions = pushed.replace(
-        latency_steps=np.array([0, 0, 0, 0, LATENCY, 0], np.int32),
-        position_noise_m=np.array([0, 0, 0, 0, 0, NOISE[0]], np.float32),
-        velocity_noise_m_s=np.array([0, 0, 0, 0, 0, NOISE[1]], np.float32),
+        latency_steps=np.array([0, 0, 0, 0, LATENCY, 0, 0], np.int32),
+        position_noise_m=np.array([0, 0, 0, 0, 0, NOISE[0], 0], np.float32),
+        velocity_noise_m_s=np.array([0, 0, 0, 0, 0, NOISE[1], 0], np.float32),
+        end_step=np.array([NO_END_STEP] * 6 + [END_STEP], np.int32),
     )
     t = np.arange(STEPS) * env.dt
     actions = jnp.asarray(0.005 * np.sin(2 * np.pi * np.outer(t, np.linspace(2.0, 5.0, 8))), jnp.float32)
 
     @jax.jit
     def run(c):
-        rngs = jnp.stack([jax.random.PRNGKey(0)] * 6)
+        rngs = jnp.stack([jax.random.PRNGKey(0)] * 7)
         state = jax.vmap(env.reset)(rngs, c)
 
         def body(s, a):
@@ -73,13 +83,14 @@ def batch_run():
     # The fixed actions tip the robot over at about 0.44 s; compare only while the nominal row stands.
     alive = int(np.argmax(done[:, 0])) if done[:, 0].any() else STEPS
     assert alive > PUSH_START_STEP + 100
-    return env, conditions, np.asarray(qpos), np.asarray(obs)[:alive], np.asarray(true_obs)[:alive]
+    obs, true_obs = np.asarray(obs)[:alive], np.asarray(true_obs)[:alive]
+    return env, conditions, np.asarray(qpos), np.asarray(done), obs, true_obs
 
 
 def test_two_masses_give_two_different_landings(batch_run) -> None:
     """Heavier links sink the foot deeper into the floor and compress the cables more: the lowest
     centre height after touchdown is ordered by mass, a fraction of a millimetre apart or more."""
-    env, _, qpos, _, _ = batch_run
+    env, _, qpos, _, _, _ = batch_run
     frame_z = qpos[:, :, env.frame_qadr + 2]  # (step, row)
     lowest = frame_z[:PUSH_START_STEP].min(axis=0)
     assert lowest[1] > lowest[0] > lowest[2], lowest[:3]
@@ -87,7 +98,7 @@ def test_two_masses_give_two_different_landings(batch_run) -> None:
 
 
 def test_a_pushed_row_is_the_nominal_one_exactly_until_the_push(batch_run) -> None:
-    env, _, qpos, _, _ = batch_run
+    env, _, qpos, _, _, _ = batch_run
     before = slice(0, PUSH_START_STEP)
     np.testing.assert_array_equal(qpos[before, 3], qpos[before, 0])
     after = np.abs(qpos[PUSH_START_STEP + 1 :, 3] - qpos[PUSH_START_STEP + 1 :, 0]).max(axis=1)
@@ -99,7 +110,7 @@ def test_a_pushed_row_is_the_nominal_one_exactly_until_the_push(batch_run) -> No
 
 
 def test_latency_and_noise_change_what_the_policy_reads_and_nothing_else(batch_run) -> None:
-    _, _, qpos, obs, true_obs = batch_run
+    _, _, qpos, _, obs, true_obs = batch_run
     for row in (4, 5):
         np.testing.assert_array_equal(qpos[:, row], qpos[:, 0])  # fixed actions: the same motion
     np.testing.assert_array_equal(true_obs[:, 4], obs[:, 0])
@@ -108,6 +119,18 @@ def test_latency_and_noise_change_what_the_policy_reads_and_nothing_else(batch_r
     assert np.std(noise[:, :26]) == pytest.approx(NOISE[0], rel=0.05)
     assert np.std(noise[:, 26:]) == pytest.approx(NOISE[1], rel=0.05)
     assert abs(np.mean(noise[:, 26:])) < 1e-3
+
+
+def test_an_end_step_ends_the_episode_there_as_the_horizon_would(batch_run) -> None:
+    """The early-ended row moves as the nominal one and is done from its END_STEP-th step on, while the
+    nominal row still stands; its motion then stops (a done state is left as it is)."""
+    _, _, qpos, done, _, _ = batch_run
+    assert not done[: END_STEP - 1, 6].any() and done[END_STEP - 1 :, 6].all()
+    assert not done[: END_STEP + 50, 0].any()
+    np.testing.assert_array_equal(qpos[:END_STEP, 6], qpos[:END_STEP, 0])
+    np.testing.assert_array_equal(
+        qpos[END_STEP:, 6], np.broadcast_to(qpos[END_STEP - 1, 6], qpos[END_STEP:, 6].shape)
+    )
 
 
 def test_mass_scales_match_mujocos_own_constants() -> None:
@@ -189,6 +212,29 @@ def test_ars_draws_conditions_per_direction_within_the_ranges() -> None:
     no_push = jax.device_get(ranges.sample(jax.random.PRNGKey(1), 64, 1.0, 1e-3, 1.0, 0.0))
     np.testing.assert_array_equal(no_push.push_force, np.zeros((64, 3), np.float32))
     np.testing.assert_array_equal(no_push.drop_height, full.drop_height)
+
+
+def test_stop_after_push_ends_pushed_training_rollouts_and_no_evaluation() -> None:
+    """With `stop_after_push_s` 3, a pushed rollout of an iteration ends 3 s after its push ends, and
+    an unpushed one at the horizon; the same ranges' draws for an evaluation (`sample`) all run to the
+    horizon; during a ramp, a push scaled to zero force still ends its rollout early."""
+    env = HopperEnv(EnvParams(horizon_steps=20000))
+    ranges = ConditionRanges(push_probability=0.5, push_impulse_n_s=(1.0, 3.0), stop_after_push_s=3.0)
+    for ramp in (0, 10):
+        ars = ARS(
+            env,
+            ARSConfig(num_directions=32, top_directions=8),
+            device_mesh(1),
+            dataclasses.replace(ranges, ramp_iterations=ramp),
+        )
+        drawn = jax.device_get(jax.jit(ars.perturbations)(ars.init(0))[4])
+        pushed = drawn.push_end_step > 0
+        assert 8 < pushed.sum() < 56
+        np.testing.assert_array_equal(drawn.end_step[pushed], drawn.push_end_step[pushed] + 3000)
+        assert (drawn.end_step[~pushed] == NO_END_STEP).all()
+    assert (np.abs(drawn.push_force[pushed]) == 0).all()  # the ramp's first iteration: zero force
+    evaluation = jax.device_get(ranges.sample(jax.random.PRNGKey(3), 64, 1.0, env.dt))
+    assert (evaluation.push_end_step > 0).any() and (evaluation.end_step == NO_END_STEP).all()
 
 
 def test_directions_of_a_group_share_their_start_and_conditions() -> None:
@@ -293,6 +339,7 @@ def test_both_engines_agree_under_changed_conditions() -> None:
         ("push_ramp", [40, -1]),
         ("push_ramp_from", 1.5),
         ("push_ramp_from", 0.5),
+        ("stop_after_push_s", 0.0),
         ("drop_height_focus_m", [0.5, 0.2]),
         ("drop_height_focus_probability", -0.1),
         ("vary_probability", 1.5),
