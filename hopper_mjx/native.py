@@ -16,10 +16,13 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import ctypes
 import dataclasses
 import functools
 import math
 import multiprocessing
+import signal
+import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -217,7 +220,19 @@ def run_episode(
 _WORKER: dict[str, Any] = {}
 
 
+PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+
+
+def _die_with_parent() -> None:
+    """Have Linux end this worker when the process that started it dies. A killed evaluation (e.g.
+    `pkill -f robustness.py`) would otherwise leave its workers running the episodes they hold, for
+    as long as an hour of both cores; Ctrl-C reaches them anyway (same process group)."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 def _init_worker(params: EnvParams) -> None:
+    _die_with_parent()
     _WORKER["task"] = HopperTask(params)
     _WORKER["observe"] = NativeObserver(_WORKER["task"])
 

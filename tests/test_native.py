@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -78,3 +83,45 @@ def test_both_engines_trace_each_episode_under_its_own_conditions() -> None:
         assert centre_z[1] - centre_z[0] == pytest.approx(0.15, abs=1e-6), engine
         starts.append(records["qpos"][:, 0])
     np.testing.assert_allclose(starts[0], starts[1], atol=1e-6)
+
+
+WORKER_OF_A_KILLED_PARENT = """
+import concurrent.futures, multiprocessing, os, time
+from hopper_mjx import native
+from hopper_mjx.env import EnvParams
+pool = concurrent.futures.ProcessPoolExecutor(
+    1, mp_context=multiprocessing.get_context("spawn"), initializer=native._init_worker,
+    initargs=(EnvParams(),),
+)
+print(pool.submit(os.getpid).result(), flush=True)
+pool.submit(time.sleep, 300)
+time.sleep(300)
+"""
+
+
+@pytest.mark.skipif(
+    not sys.platform.startswith("linux"), reason="the parent-death signal and /proc are Linux's"
+)
+def test_a_native_worker_ends_when_its_parent_is_killed() -> None:
+    """A worker as `NativeEvaluator` starts it, busy with a long job, is gone within seconds of its
+    parent's SIGKILL (no chance to shut the pool down), instead of finishing the jobs it holds."""
+    parent = subprocess.Popen(
+        [sys.executable, "-c", WORKER_OF_A_KILLED_PARENT], stdout=subprocess.PIPE, text=True
+    )
+    worker = int(parent.stdout.readline())
+    assert _running(worker)
+    parent.kill()
+    parent.wait()
+    deadline = time.monotonic() + 20
+    while _running(worker) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _running(worker)
+
+
+def _running(pid: int) -> bool:
+    """Whether `pid` exists and is not a zombie (an ended child nobody has reaped yet)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
