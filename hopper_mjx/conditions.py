@@ -226,9 +226,10 @@ class ConditionRanges:
     but the push (which has its own probability) is drawn from its range with probability
     `vary_probability`, and is the task's own otherwise, each condition independently of the others:
     below 1, fewer rollouts meet every hard condition at once. `stop_after_push_s` (None: never)
-    ends a pushed training rollout that long after its push (`ended_after_push`): whether it
-    recovers is known by then, and the rest of its 20 s would cost as much simulation again.
-    Evaluations run every episode to the horizon.
+    ends a pushed training rollout that long after its push (`ended_after_push`), to spend less
+    simulation on the seconds after a recovery; evaluations run every episode to the horizon.
+    On the robust recipe's second stage, 3 s saved 31% of the simulated steps but slowed learning
+    more than that (README, Robustness).
     """
 
     drop_height_m: tuple[float, float] | None = None
