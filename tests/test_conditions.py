@@ -306,24 +306,28 @@ def test_vary_probability_leaves_that_share_of_each_condition_at_the_task_and_ke
 
 
 def test_both_engines_agree_under_changed_conditions() -> None:
-    """The LQR on MJX and on native MuJoCo under a push, heavier links, weaker cables and slower
-    motors (each its own condition): the same episode lengths to within a step, and they differ."""
+    """The LQR on MJX and on native MuJoCo under a push, heavier links, weaker cables, slower motors
+    and an end step before the landing (each its own condition): the same episode lengths to within a
+    step, and they differ; the ended episodes last exactly to their end step on both."""
     params = EnvParams(horizon_steps=1500)
     mjx_ev, native_ev = ev.build_evaluator(params, "mjx"), ev.build_evaluator(params, "native")
     conditions = Conditions.grid(
         params.drop_height,
-        4,
-        frame_mass_scale=[1, 1.3, 1, 1],
-        leg_mass_scale=[1, 1.3, 1, 1],
-        stiffness_scale=[1, 1, 0.6, 1],
-        motor_speed_scale=[1, 1, 1, 0.4],
+        5,
+        frame_mass_scale=[1, 1.3, 1, 1, 1],
+        leg_mass_scale=[1, 1.3, 1, 1, 1],
+        stiffness_scale=[1, 1, 0.6, 1, 1],
+        motor_speed_scale=[1, 1, 1, 0.4, 1],
+        end_step=[NO_END_STEP] * 4 + [300],
     )
-    conditions = push(conditions, np.array([12.0, 0, 0, 0]), np.full(4, 0.6), np.full(4, 0.5), 0.1, 1e-3)
+    conditions = push(conditions, np.array([12.0, 0, 0, 0, 0]), np.full(5, 0.6), np.full(5, 0.5), 0.1, 1e-3)
     policy = LinearPolicy.zero()
     a = mjx_ev.lengths_s(policy, "lqr", conditions, 3, seed=0)
     b = native_ev.lengths_s(policy, "lqr", conditions, 3, seed=0)
     np.testing.assert_allclose(a, b, atol=2e-3)
-    assert len(np.unique(a)) >= 3
+    assert len(np.unique(a[:4])) >= 3
+    np.testing.assert_allclose(a[4], 0.3, atol=1e-6)
+    np.testing.assert_allclose(b[4], 0.3, atol=1e-6)
 
 
 @pytest.mark.parametrize(
