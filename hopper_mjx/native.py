@@ -146,11 +146,9 @@ def control_step(
     ctrlrange; the episode's push (`conditions`) acts on the frame while it lasts; `model` is the
     episode's (its parameter scales applied), the task's by default. A step that leaves the hopper
     tilted past a limit or diverged (non-finite or too fast a state, or MuJoCo's own reset after a bad
-    acceleration) ends the episode, as does the horizon (or the conditions' `end_step`).
+    acceleration) ends the episode, as does reaching `horizon_steps`.
     """
     model = task.mj_model if model is None else model
-    if conditions is not None:
-        horizon_steps = min(horizon_steps, int(conditions.end_step))
     for _ in range(task.action_repeat):
         d.ctrl[:] = (target - d.act) / task.dt
         if conditions is not None:
@@ -179,10 +177,12 @@ def run_episode(
     every control step, the start included; returning False ends the episode there.
 
     The episode's conditions apply as in `HopperEnv.step`: the parameter scales (`native_model`), the
-    push, the hold, and the policy reading the observation `latency_steps` control steps old plus
-    noise (numpy's, seeded by `spec.noise_seed`: the same distribution as MJX's, not the same draws).
+    push, the hold, the end step (if before the horizon), and the policy reading the observation
+    `latency_steps` control steps old plus noise (numpy's, seeded by `spec.noise_seed`: the same
+    distribution as MJX's, not the same draws).
     """
     c = spec.conditions
+    horizon_steps = min(horizon_steps, int(c.end_step))
     model = native_model(task.mj_model, c) if c.scales_parameters() else task.mj_model
     observe = observe or NativeObserver(task)
     noise = np.random.default_rng(spec.noise_seed)
