@@ -7,7 +7,8 @@ all CPU cores as JAX devices). The peer is what a user without JAX would write: 
 (float64 C, one thread per core; its state carries no solver warm start from one call to the next)
 advances every live episode by one control step per call, and numpy computes the observation from
 sensors, the policy and the termination between calls; finished episodes leave the batch. The peer's
-model is the task's MJCF with position, velocity and axis sensors added (the observation's inputs).
+model is the task's MJCF with position, velocity and axis sensors added (the observation's inputs,
+`native.sensing_model`, as the native evaluator uses).
 
 Timed: the project's iteration (simulation, statistics and update) against the peer's episodes (its
 update is a few microseconds of numpy and is not counted). Medians of `--reps` after a warm-up; the
@@ -30,49 +31,10 @@ from mujoco import rollout
 
 from hopper_mjx import config as config_lib
 from hopper_mjx.distributed import available_cores
+from hopper_mjx.native import observe, sensing_model
 
 PAPER_CONFIG = "experiments/configs/paper.json"
 STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS  # what `mujoco.rollout` takes and returns
-
-
-def peer_model(env) -> mujoco.MjModel:
-    """The task's model with the observation's inputs as sensors: node positions and velocities, the
-    frame's centre of mass and its x axis (for the heading)."""
-    from hopper_mjx.env import MODEL_PATH, NODE_SITES
-
-    spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
-    for site in NODE_SITES:
-        spec.add_sensor(type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site)
-    for site in NODE_SITES:
-        spec.add_sensor(
-            type=mujoco.mjtSensor.mjSENS_FRAMELINVEL, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site
-        )
-    spec.add_sensor(type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=mujoco.mjtObj.mjOBJ_BODY, objname="frame")
-    spec.add_sensor(
-        type=mujoco.mjtSensor.mjSENS_FRAMEXAXIS, objtype=mujoco.mjtObj.mjOBJ_XBODY, objname="frame"
-    )
-    model = spec.compile()
-    model.actuator_actrange[:] = env.mj_model.actuator_actrange  # a config's rest_length_max
-    return model
-
-
-def observe(env, act: np.ndarray, sensors: np.ndarray) -> np.ndarray:
-    """The 44 observations of a batch from its rest lengths and sensor readings."""
-    nodes = (sensors.shape[1] - 6) // 6
-    pos = sensors[:, : 3 * nodes].reshape(-1, nodes, 3)
-    vel = sensors[:, 3 * nodes : 6 * nodes].reshape(-1, nodes, 3)
-    rel = pos - sensors[:, None, 6 * nodes : 6 * nodes + 3]
-    if env.params.observation_frame == "heading":
-        axis = sensors[:, 6 * nodes + 3 :]
-        yaw = np.arctan2(axis[:, 1], axis[:, 0])
-        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-        rel = np.stack(
-            [c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1], rel[..., 2]], -1
-        )
-        vel = np.stack(
-            [c * vel[..., 0] + s * vel[..., 1], -s * vel[..., 0] + c * vel[..., 1], vel[..., 2]], -1
-        )
-    return np.concatenate([act, rel.reshape(len(act), -1), vel.reshape(len(act), -1)], axis=1)
 
 
 def peer_episodes(env, model, pool, datas, weights, mean, std, scale, qpos, qvel) -> np.ndarray:
@@ -135,7 +97,7 @@ def measure(directions: int, policy_file: str | None, reps: int) -> dict:
     mean, std = (np.asarray(x, np.float64) for x in ars.whitening(state.normalizer))
     draws = jax.jit(ars.perturbations)
     starts = jax.jit(jax.vmap(env.reset))
-    model = peer_model(env)
+    model = sensing_model(env)
     threads = available_cores()
     datas = [mujoco.MjData(model) for _ in range(threads)]
 

@@ -1,25 +1,26 @@
 """The evaluator's second engine: the same episodes on native MuJoCo C in float64.
 
 A result that holds only in MJX could live off float32 round-off or an MJX artefact; this engine runs
-the same MJCF with `mujoco.mj_step` in double precision, with the action, hold and termination
-computed by the same `HopperTask` functions on numpy and the observation by MuJoCo's kinematics
-(`NativeObserver`, checked against `HopperTask.observation`), from the same seeded starts (drawn by the
-MJX environment's `reset` and cast to float64). `NativeEvaluator` answers the MJX `Evaluator`'s
+the same MJCF with MuJoCo's C step in double precision, with the action, hold and termination computed
+by the same `HopperTask` functions on numpy, from the same seeded starts (drawn by the MJX
+environment's `reset` and cast to float64). `NativeEvaluator` answers the MJX `Evaluator`'s
 `lengths_s` and `trace`, so every experiment of `hopper_mjx.evaluate` runs on either engine.
 
-Episodes run one per task in worker processes (spawned: they import no JAX backend), as many as the
-cores this process may use; the Python loop costs about 70 us per 1 ms step (36 us of it the
-observation), measured here with other jobs on the cores.
+Each worker process (spawned: it imports no JAX backend; as many as the cores this process may use)
+advances a batch of episodes together, one `MjData` each, so that the observation, the policy and the
+termination are a few numpy operations per control step for the whole batch rather than per episode.
+Each simulation step is `mj_step1` (positions, velocities and the observation's sensors of the current
+state) then `mj_step2` (forces, solver, Euler step), which for this model is `mj_step` split in two: the
+observation the policy reads is the one MuJoCo has just computed for the step, not a second kinematics
+pass. The solver's warm start carries over from step to step as in a plain `mj_step` loop.
 """
 
 from __future__ import annotations
 
-import collections
 import concurrent.futures
 import ctypes
 import dataclasses
 import functools
-import math
 import multiprocessing
 import signal
 import sys
@@ -32,9 +33,11 @@ import numpy as np
 
 from hopper_mjx.conditions import MAX_LATENCY_STEPS, Conditions, native_model
 from hopper_mjx.distributed import available_cores
-from hopper_mjx.env import NODE_SITES, EnvParams, HopperEnv, HopperTask
+from hopper_mjx.env import MODEL_PATH, NODE_SITES, EnvParams, HopperEnv, HopperTask
 from hopper_mjx.lqr import LQRController, design_lqr
 from hopper_mjx.policy import LinearPolicy
+
+BADQACC = mujoco.mjtWarning.mjWARN_BADQACC
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,7 +55,11 @@ class NativePolicy:
         return cls(*arrays, float(policy.action_scale))
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return self.action_scale * (self.weights @ ((obs - self.mean) / self.std))
+        """Actions of a batch of observations (rows). A product and a sum over the last axis rather
+        than a matrix product, whose BLAS kernel (and so its rounding) depends on the number of rows:
+        an episode gets the same bits whichever batch it runs in."""
+        whitened = (obs - self.mean) / self.std
+        return self.action_scale * np.sum(whitened[:, None, :] * self.weights, axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,37 +77,40 @@ class EpisodeSpec:
     count: int = 0
 
 
-class NativeObserver:
-    """The observation of a native `MjData`, by MuJoCo's own kinematics: site positions after
-    `mj_kinematics`, site velocities by `mj_objectVelocity` after `mj_comPos` / `mj_comVel`, the
-    heading from the frame's `xmat`. The same quantities as `HopperTask.observation` (which
-    `test_native` checks against MJX along a trajectory, like this), at a tenth of its numpy cost:
-    in a Python loop over steps, that path's small-array operations took about 200 us per step."""
+def sensing_model(task: HopperTask) -> mujoco.MjModel:
+    """The task's model with the observation's inputs added as sensors, which MuJoCo computes in C
+    within `mj_step1`: node positions and velocities (world), the frame's centre of mass and its x
+    axis (for the heading). Sensors are outputs only: the physics is the task model's."""
+    spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
+    site, body = mujoco.mjtObj.mjOBJ_SITE, mujoco.mjtObj.mjOBJ_BODY
+    for kind in (mujoco.mjtSensor.mjSENS_FRAMEPOS, mujoco.mjtSensor.mjSENS_FRAMELINVEL):
+        for name in NODE_SITES:
+            spec.add_sensor(type=kind, objtype=site, objname=name)
+    spec.add_sensor(type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=body, objname="frame")
+    spec.add_sensor(
+        type=mujoco.mjtSensor.mjSENS_FRAMEXAXIS, objtype=mujoco.mjtObj.mjOBJ_XBODY, objname="frame"
+    )
+    model = spec.compile()
+    model.actuator_actrange[:] = task.mj_model.actuator_actrange  # a config's rest_length_max
+    return model
 
-    def __init__(self, task: HopperTask):
-        m = self.model = task.mj_model
-        self.heading = task.params.observation_frame == "heading"
-        self.frame = m.body("frame").id
-        self.sites = [m.site(name).id for name in NODE_SITES]
-        self._velocity = np.zeros(6)
 
-    def __call__(self, d: mujoco.MjData) -> np.ndarray:
-        m = self.model
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        mujoco.mj_comVel(m, d)
-        rel = d.site_xpos[self.sites] - d.xipos[self.frame]
-        vel = np.empty((len(self.sites), 3))
-        for i, site in enumerate(self.sites):
-            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, site, self._velocity, 0)
-            vel[i] = self._velocity[3:]
-        if self.heading:
-            frame = d.xmat[self.frame]  # row-major 3x3: [0] is xx, [3] is yx
-            yaw = math.atan2(frame[3], frame[0])
-            c, s = math.cos(yaw), math.sin(yaw)
-            unturn = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-            rel, vel = rel @ unturn.T, vel @ unturn.T
-        return np.concatenate([d.act, rel.ravel(), vel.ravel()])
+def observe(task: HopperTask, act: np.ndarray, sensors: np.ndarray) -> np.ndarray:
+    """The 44 observations (`HopperTask.observation`) of a batch of rows, from their rest lengths and
+    `sensing_model`'s readings."""
+    nodes = len(NODE_SITES)
+    pos = sensors[:, : 3 * nodes].reshape(-1, nodes, 3)
+    vel = sensors[:, 3 * nodes : 6 * nodes].reshape(-1, nodes, 3)
+    rel = pos - sensors[:, None, 6 * nodes : 6 * nodes + 3]
+    if task.params.observation_frame == "heading":
+        axis = sensors[:, 6 * nodes + 3 :]
+        yaw = np.arctan2(axis[:, 1], axis[:, 0])
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        rel, vel = (
+            np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1], v[..., 2]], -1)
+            for v in (rel, vel)
+        )
+    return np.concatenate([act, rel.reshape(len(act), -1), vel.reshape(len(act), -1)], axis=1)
 
 
 def probe(task: HopperTask, qpos: np.ndarray, act: np.ndarray, obs: np.ndarray) -> dict[str, Any]:
@@ -121,100 +131,172 @@ def _lqr(task: HopperTask) -> LQRController:
     return design_lqr(task.mj_model)
 
 
-def _decide(task: HopperTask, policy: NativePolicy, spec: EpisodeSpec, d: mujoco.MjData, obs: np.ndarray):
-    if spec.controller == "lqr":
-        period_s = int(spec.conditions.hold) * task.action_repeat * task.dt
-        velocity = _lqr(task).native_velocity(d.qpos, d.qvel, d.act)
-        return task.action_for_target(d.act, d.act + velocity * period_s)
-    if spec.controller == "policy":
-        return policy(obs)
-    return np.zeros(task.action_size)
+class _Batch:
+    """The MjData of a batch of episodes (each with its own model) and views of the fields the loop
+    reads and writes, taken once: a field's view costs more than the copy out of it."""
+
+    def __init__(self, task: HopperTask, specs: list[EpisodeSpec]):
+        base = sensing_model(task)
+        self.models = [
+            native_model(base, s.conditions) if s.conditions.scales_parameters() else base for s in specs
+        ]
+        self.datas = [mujoco.MjData(m) for m in self.models]
+        for m, d, s in zip(self.models, self.datas, specs, strict=True):
+            d.qpos[:], d.qvel[:], d.act[:] = s.qpos, s.qvel, task.act0
+            mujoco.mj_step1(m, d)
+        self.qpos = [d.qpos for d in self.datas]
+        self.qvel = [d.qvel for d in self.datas]
+        self.act = [d.act for d in self.datas]
+        self.ctrl = [d.ctrl for d in self.datas]
+        self.sensors = [d.sensordata for d in self.datas]
+        self.warnings = [d.warning.number for d in self.datas]
+        self.push = [d.xfrc_applied[task.frame_body, :3] for d in self.datas]
+
+    def gather(self, field: list[np.ndarray], rows: list[int]) -> np.ndarray:
+        return np.stack([field[i] for i in rows])
+
+    def step(self, rows: list[int], ctrl: np.ndarray, first: bool) -> None:
+        """One simulation step of `rows` with motor commands `ctrl`; `first`: their `mj_step1` is
+        done (the loop's sensing after the last control step)."""
+        for i, u in zip(rows, ctrl, strict=True):
+            m, d = self.models[i], self.datas[i]
+            if not first:
+                mujoco.mj_step1(m, d)
+            self.ctrl[i][:] = u
+            mujoco.mj_step2(m, d)
+
+    def sense(self, rows: list[int], alive: np.ndarray) -> None:
+        """`mj_step1` of the rows still alive; for an ended row its kinematics and sensors only, without
+        `mj_step1`'s checks, which would reset a non-finite last state."""
+        for i in rows:
+            m, d = self.models[i], self.datas[i]
+            if alive[i]:
+                mujoco.mj_step1(m, d)
+            else:
+                mujoco.mj_fwdPosition(m, d)
+                mujoco.mj_sensorPos(m, d)
+                mujoco.mj_fwdVelocity(m, d)
+                mujoco.mj_sensorVel(m, d)
 
 
-def control_step(
-    task: HopperTask,
-    d: mujoco.MjData,
-    target: np.ndarray,
-    steps: int,
-    horizon_steps: int,
-    conditions: Conditions | None = None,
-    model: mujoco.MjModel | None = None,
-) -> tuple[int, bool]:
-    """`HopperEnv.step`'s simulation steps toward `target`, natively: (steps upright so far, alive).
-
-    The motor command each simulation step is (target - rest length) / dt, clamped by the model's
-    ctrlrange; the episode's push (`conditions`) acts on the frame while it lasts; `model` is the
-    episode's (its parameter scales applied), the task's by default. A step that leaves the hopper
-    tilted past a limit or diverged (non-finite or too fast a state, or MuJoCo's own reset after a bad
-    acceleration) ends the episode, as does reaching `horizon_steps`.
-    """
-    model = task.mj_model if model is None else model
-    for _ in range(task.action_repeat):
-        d.ctrl[:] = (target - d.act) / task.dt
-        if conditions is not None:
-            pushing = int(conditions.push_start_step) <= steps < int(conditions.push_end_step)
-            d.xfrc_applied[task.frame_body, :3] = conditions.push_force if pushing else 0.0
-        mujoco.mj_step(model, d)
-        if not task.standing_natively(d):
-            return steps, False
-        steps += 1
-        if steps >= horizon_steps:
-            return steps, False
-    return steps, True
-
-
-def run_episode(
+def run_episodes(
     task: HopperTask,
     policy: NativePolicy,
-    spec: EpisodeSpec,
+    specs: list[EpisodeSpec],
     horizon_steps: int,
-    observe: NativeObserver | None = None,
-    on_step: Callable[[mujoco.MjData], bool] | None = None,
-) -> tuple[int, dict[str, np.ndarray] | None]:
-    """(simulation steps upright, trace or None) of one episode. Every `hold` control steps the
-    controller decides a target, held until the next decision; a non-finite action ends the episode,
-    as does, when traced, its last record. `on_step(data)` (a viewer, a recorder) sees the state after
-    every control step, the start included; returning False ends the episode there.
+    on_step: Callable[[mujoco.MjModel, mujoco.MjData], bool] | None = None,
+) -> list[tuple[int, dict[str, np.ndarray] | None]]:
+    """(simulation steps upright, trace or None) of each episode, run side by side. Every `hold`
+    control steps an episode's controller decides a target, held until its next decision; a
+    non-finite action ends the episode, as does, when traced, its last record. The motor command of
+    every simulation step is (target - rest length) / dt, clamped by the model's ctrlrange. A step that
+    leaves the hopper tilted past a limit or diverged (non-finite or too fast a state, or MuJoCo's own
+    reset after a bad acceleration) ends the episode, as does reaching the horizon or its end step.
 
-    The episode's conditions apply as in `HopperEnv.step`: the parameter scales (`native_model`), the
-    push, the hold, the end step (if before the horizon), and the policy reading the observation
-    `latency_steps` control steps old plus noise (numpy's, seeded by `spec.noise_seed`: the same
-    distribution as MJX's, not the same draws).
+    Each episode's conditions apply as in `HopperEnv.step`: the parameter scales (`native_model`), the
+    push on the frame, the hold, the end step, and the controller reading the observation
+    `latency_steps` control steps old plus noise (numpy's, seeded by the spec's `noise_seed`: the same
+    distribution as MJX's, not the same draws). `on_step(model, data)` (a viewer, a recorder; one
+    episode only) sees the state after every control step, the start included; returning False ends
+    the episode there.
     """
-    c = spec.conditions
-    horizon_steps = min(horizon_steps, int(c.end_step))
-    model = native_model(task.mj_model, c) if c.scales_parameters() else task.mj_model
-    observe = observe or NativeObserver(task)
-    noise = np.random.default_rng(spec.noise_seed)
-    noise_scale = c.noise_scale(np)
-    d = mujoco.MjData(model)
-    d.qpos[:], d.qvel[:], d.act[:] = spec.qpos, spec.qvel, task.act0
-    target = task.act0.copy()
-    obs = observe(d)
-    history = collections.deque([obs] * (MAX_LATENCY_STEPS + 1), maxlen=MAX_LATENCY_STEPS + 1)
-    records = [probe(task, d.qpos, d.act, obs)] if spec.every else []
-    steps, control, alive, hold = 0, 0, True, int(c.hold)
+    if on_step is not None and len(specs) != 1:
+        raise ValueError("on_step watches one episode")
+    n, batch = len(specs), _Batch(task, specs)
+    rows = jax.tree_util.tree_map(lambda *x: np.stack(x), *(s.conditions for s in specs))
+    horizon = np.minimum(horizon_steps, rows.end_step.astype(np.int64))
+    hold, latency = rows.hold.astype(np.int64), rows.latency_steps.astype(np.int64)
+    push_start, push_end = rows.push_start_step.astype(np.int64), rows.push_end_step.astype(np.int64)
+    noise_scale = np.stack([s.conditions.noise_scale(np) for s in specs])
+    noise = {i: np.random.default_rng(s.noise_seed) for i, s in enumerate(specs) if np.any(noise_scale[i])}
+    controller = np.array([s.controller for s in specs])
+    every = np.array([s.every for s in specs])
+    count = np.array([s.count for s in specs])
+
+    everyone = list(range(n))
+    act = batch.gather(batch.act, everyone)
+    obs = observe(task, act, batch.gather(batch.sensors, everyone))
+    history = np.repeat(obs[:, None], MAX_LATENCY_STEPS + 1, axis=1)
+    records = [[probe(task, batch.qpos[i], act[i], obs[i])] if every[i] else [] for i in everyone]
+    target = np.tile(task.act0, (n, 1))
+    steps = np.zeros(n, np.int64)
+    alive = np.ones(n, bool)
+    pushing = np.zeros(n, bool)
     if on_step is not None:
-        alive = on_step(d)
-    while alive and not (spec.every and len(records) > spec.count):
-        if control % hold == 0:
-            sensed = history[int(c.latency_steps)] + noise_scale * noise.standard_normal(len(obs))
-            action = _decide(task, policy, spec, d, sensed)
-            if not np.all(np.isfinite(action)):
-                break
-            target = task.target(d.act, action, np)
-        steps, alive = control_step(task, d, target, steps, horizon_steps, c, model)
+        alive[0] = on_step(batch.models[0], batch.datas[0])
+    control = 0
+    while alive.any():
+        deciding = np.flatnonzero(alive & (control % hold == 0))
+        if deciding.size:
+            sensed = history[deciding, latency[deciding]]
+            for j in np.flatnonzero([i in noise for i in deciding]):
+                i = deciding[j]
+                sensed[j] += noise_scale[i] * noise[i].standard_normal(sensed.shape[1])
+            action = _decide(task, policy, controller[deciding], act[deciding], batch, deciding, sensed, hold)
+            finite = np.all(np.isfinite(action), axis=1)
+            alive[deciding[~finite]] = False
+            ok = deciding[finite]
+            target[ok] = task.target(act[ok], action[finite], np)
+        stepping = live = np.flatnonzero(alive)
+        for repeat in range(task.action_repeat):
+            push = (push_start[live] <= steps[live]) & (steps[live] < push_end[live])
+            for i in live[push != pushing[live]]:
+                pushing[i] = not pushing[i]
+                batch.push[i][:] = rows.push_force[i] if pushing[i] else 0.0
+            batch.step(live.tolist(), (target[live] - act[live]) / task.dt, first=repeat == 0)
+            rows_now = live.tolist()
+            qpos, qvel = batch.gather(batch.qpos, rows_now), batch.gather(batch.qvel, rows_now)
+            act[live] = batch.gather(batch.act, rows_now)
+            reset = batch.gather(batch.warnings, rows_now)[:, BADQACC] > 0
+            upright = ~reset & task.sane(qpos, qvel, np) & task.upright(qpos, np)
+            steps[live] += upright
+            alive[live] = upright & (steps[live] < horizon[live])
+            live = live[alive[live]]
         control += 1
-        if on_step is not None and not on_step(d):
-            break
-        obs = observe(d)
-        history.appendleft(obs)
-        if spec.every and control % spec.every == 0:
-            records.append(probe(task, d.qpos, d.act, obs))
-    if not spec.every:
-        return steps, None
-    records += [probe(task, d.qpos, d.act, obs)] * (spec.count + 1 - len(records))  # the final state
-    return steps, {k: np.stack([r[k] for r in records]) for k in records[0]}
+        if on_step is not None and stepping.size:
+            alive[0] &= on_step(batch.models[0], batch.datas[0])
+        stepped = stepping.tolist()
+        batch.sense(stepped, alive)
+        obs = observe(task, act[stepping], batch.gather(batch.sensors, stepped))
+        history[stepping] = np.concatenate([obs[:, None], history[stepping, :-1]], axis=1)
+        for j in np.flatnonzero((every[stepping] > 0) & (control % np.maximum(every[stepping], 1) == 0)):
+            i = stepping[j]
+            records[i].append(probe(task, batch.qpos[i], act[i], obs[j]))
+            alive[i] &= len(records[i]) <= count[i]
+    results: list[tuple[int, dict[str, np.ndarray] | None]] = []
+    for i in everyone:
+        if not every[i]:
+            results.append((int(steps[i]), None))
+            continue
+        final = probe(task, batch.qpos[i], act[i], history[i, 0])
+        trace = records[i] + [final] * (count[i] + 1 - len(records[i]))
+        results.append((int(steps[i]), {k: np.stack([r[k] for r in trace]) for k in trace[0]}))
+    return results
+
+
+def _decide(
+    task: HopperTask,
+    policy: NativePolicy,
+    controllers: np.ndarray,
+    act: np.ndarray,
+    batch: _Batch,
+    rows: np.ndarray,
+    sensed: np.ndarray,
+    hold: np.ndarray,
+) -> np.ndarray:
+    """The actions of the episodes `rows` deciding this control step (their controllers, rest lengths
+    and sensed observations), each by its own controller: the policy on what it senses, the LQR on
+    the true state over its hold, or zero."""
+    action = np.zeros((len(rows), task.action_size))
+    by_policy = controllers == "policy"
+    if by_policy.any():
+        action[by_policy] = policy(sensed[by_policy])
+    for j in np.flatnonzero(controllers == "lqr"):
+        i = rows[j]
+        period_s = int(hold[i]) * task.action_repeat * task.dt
+        velocity = _lqr(task).native_velocity(batch.qpos[i], batch.qvel[i], act[j])
+        action[j] = task.action_for_target(act[j], act[j] + velocity * period_s)
+    return action
 
 
 _WORKER: dict[str, Any] = {}
@@ -234,11 +316,10 @@ def _die_with_parent() -> None:
 def _init_worker(params: EnvParams) -> None:
     _die_with_parent()
     _WORKER["task"] = HopperTask(params)
-    _WORKER["observe"] = NativeObserver(_WORKER["task"])
 
 
-def _run(args: tuple[NativePolicy, EpisodeSpec, int]) -> tuple[int, dict[str, np.ndarray] | None]:
-    return run_episode(_WORKER["task"], *args, observe=_WORKER["observe"])
+def _run(args: tuple[NativePolicy, list[EpisodeSpec], int]) -> list[tuple[int, Any]]:
+    return run_episodes(_WORKER["task"], *args)
 
 
 class NativeEvaluator:
@@ -261,16 +342,24 @@ class NativeEvaluator:
         return np.asarray(state.data.qpos, np.float64), np.asarray(state.data.qvel, np.float64)
 
     def _map(self, policy: LinearPolicy, specs: list[EpisodeSpec]) -> list[tuple[int, Any]]:
+        """`run_episodes` of `specs`, in order, dealt round-robin into one batch per worker, so that
+        each worker gets a share of every condition. One batch each was faster than two (measured:
+        1.3-1.4x, 20 episodes per condition): a batch's numpy work per control step is shared by more
+        episodes, and the share of a worker whose episodes end early is small."""
         native, horizon = NativePolicy.of(policy), self.env.params.horizon_steps
-        jobs = [(native, spec, horizon) for spec in specs]
         if self.workers == 1:
-            _init_worker(self.env.params)
-            return [_run(job) for job in jobs]
+            return run_episodes(self.env, native, specs, horizon)
+        batches = min(len(specs), self.workers)
+        jobs = [(native, specs[b::batches], horizon) for b in range(batches)]
         context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(
             self.workers, mp_context=context, initializer=_init_worker, initargs=(self.env.params,)
         ) as pool:
-            return list(pool.map(_run, jobs, chunksize=max(1, len(jobs) // (8 * self.workers))))
+            done = list(pool.map(_run, jobs))
+        results: list[tuple[int, Any]] = [(0, None)] * len(specs)
+        for b, batch in enumerate(done):
+            results[b::batches] = batch
+        return results
 
     def lengths_s(
         self, policy: LinearPolicy, controller: str, conditions, episodes: int, seed: int

@@ -1,6 +1,6 @@
 """Watching a policy on native MuJoCo: live in MuJoCo's interactive viewer, or recorded to an MP4.
 
-Both run the episode `hopper-mjx evaluate --engine native` runs (`native.run_episode`: the policy file's
+Both run the episode `hopper-mjx evaluate --engine native` runs (`native.run_episodes`: the policy file's
 task, observation and action meaning, deciding every `hold` control steps), from the seeded start the
 evaluations draw for `seed`. The live viewer paces the simulation to real time and applies the pushes
 and pulls made with the mouse (double-click a body, then Ctrl + drag), so the policy can be tried
@@ -23,24 +23,24 @@ import numpy as np
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import from_dict
 from hopper_mjx.env import HopperEnv
-from hopper_mjx.native import EpisodeSpec, NativeEvaluator, NativePolicy, run_episode
+from hopper_mjx.native import EpisodeSpec, NativeEvaluator, NativePolicy, run_episodes
 from hopper_mjx.policy import load_policy
 from hopper_mjx.render import render_frames, save_mp4
 
 
 class LiveView:
-    """`run_episode`'s `on_step` for the interactive viewer: opens it on the episode's own MjData at the
-    first step, then syncs it every control step and waits so that simulated time keeps pace with the
-    wall clock; False once the window is closed."""
+    """`run_episodes`' `on_step` for the interactive viewer: opens it on the episode's own model and
+    MjData at the first step, then syncs it every control step and waits so that simulated time keeps
+    pace with the wall clock; False once the window is closed."""
 
-    def __init__(self, model: mujoco.MjModel, launch: Callable[..., Any]):
-        self.model, self.launch = model, launch
+    def __init__(self, launch: Callable[..., Any]):
+        self.launch = launch
         self.handle: Any = None
         self.t0 = 0.0
 
-    def __call__(self, data: mujoco.MjData) -> bool:
+    def __call__(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
         if self.handle is None:
-            self.handle = self.launch(self.model, data)
+            self.handle = self.launch(model, data)
             self.t0 = time.perf_counter() - data.time
         self.handle.sync()
         ahead = data.time - (time.perf_counter() - self.t0)
@@ -54,14 +54,14 @@ class LiveView:
 
 
 class Recorder:
-    """`run_episode`'s `on_step` that keeps the pose and rest lengths every `every` control steps."""
+    """`run_episodes`' `on_step` that keeps the pose and rest lengths every `every` control steps."""
 
     def __init__(self, every: int):
         self.every, self.count = every, 0
         self.qpos: list[np.ndarray] = []
         self.act: list[np.ndarray] = []
 
-    def __call__(self, data: mujoco.MjData) -> bool:
+    def __call__(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
         if self.count % self.every == 0:
             self.qpos.append(data.qpos.copy())
             self.act.append(data.act.copy())
@@ -94,7 +94,7 @@ def watch(
     control_s = env.action_repeat * env.dt
     if record is not None:
         recorder = Recorder(max(1, round(1.0 / (fps * control_s))))
-        steps, _ = run_episode(env, NativePolicy.of(policy), spec, params.horizon_steps, on_step=recorder)
+        ((steps, _),) = run_episodes(env, NativePolicy.of(policy), [spec], params.horizon_steps, recorder)
         frames = render_frames(env.mj_model, recorder.qpos, recorder.act, width=size[0], height=size[1])
         save_mp4(record, frames, fps=1.0 / (recorder.every * control_s))
         return steps * env.dt
@@ -102,9 +102,9 @@ def watch(
         import mujoco.viewer
 
         launch = mujoco.viewer.launch_passive
-    view = LiveView(env.mj_model, launch)
+    view = LiveView(launch)
     try:
-        steps, _ = run_episode(env, NativePolicy.of(policy), spec, params.horizon_steps, on_step=view)
+        ((steps, _),) = run_episodes(env, NativePolicy.of(policy), [spec], params.horizon_steps, view)
     finally:
         view.close()
     return steps * env.dt

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 import time
@@ -14,9 +15,13 @@ import numpy as np
 import pytest
 
 from hopper_mjx import evaluate as ev
-from hopper_mjx.env import EnvParams, HopperEnv
-from hopper_mjx.native import NativeObserver, control_step
-from hopper_mjx.policy import LinearPolicy
+from hopper_mjx import native
+from hopper_mjx.conditions import NO_END_STEP, Conditions
+from hopper_mjx.config import from_dict
+from hopper_mjx.env import EnvParams, HopperEnv, HopperTask
+from hopper_mjx.policy import LinearPolicy, load_policy
+
+PAPER_POLICY = Path(__file__).resolve().parent.parent / "policies" / "paper.npz"
 
 STEPS = 400  # a 5 cm drop lands at about 0.1 s: the sequence covers the fall, the impact and after
 
@@ -31,29 +36,85 @@ def _actions(meaning: str) -> np.ndarray:
 @pytest.mark.parametrize("meaning", ["target", "change"])
 def test_native_step_follows_mjx_on_a_fixed_action_sequence(meaning: str) -> None:
     """Observation after every control step, native float64 against MJX float32, while both are
-    upright: equal to float32 round-off grown over 400 steps (measured: 2e-7 m, 5e-6 m/s); and the
-    native engine's observer (MuJoCo's kinematics) equal to the shared numpy definition."""
+    upright: equal to float32 round-off grown over 400 steps (measured: 2e-7 m, 5e-6 m/s). The
+    engine's way of stepping, `mj_step1` then `mj_step2` on the model with the observation's sensors,
+    gives the task model's plain `mj_step` bit for bit, and its observation from those sensors equals
+    the shared numpy definition."""
     env = HopperEnv(EnvParams(drop_height=0.05, action_meaning=meaning))
     state = env.reset(jax.random.PRNGKey(3))
-    d = mujoco.MjData(env.mj_model)
-    d.qpos[:], d.qvel[:], d.act[:] = np.asarray(state.data.qpos), np.asarray(state.data.qvel), env.act0
+    sensing, plain = native.sensing_model(env), env.mj_model
+    d, reference = mujoco.MjData(sensing), mujoco.MjData(plain)
+    for data in (d, reference):
+        data.qpos[:], data.qvel[:], data.act[:] = (
+            np.asarray(state.data.qpos),
+            np.asarray(state.data.qvel),
+            env.act0,
+        )
     step = jax.jit(env.step)
-    observe = NativeObserver(env)
-    steps, compared = 0, 0
+    compared = 0
     for action in _actions(meaning):
         state = step(state, jnp.asarray(action, jnp.float32))
-        steps, alive = control_step(env, d, env.target(d.act, action, np), steps, env.params.horizon_steps)
-        assert steps == int(state.steps) and alive == (not bool(state.done))
-        if not alive:
+        mujoco.mj_step1(sensing, d)
+        d.ctrl[:] = (env.target(d.act, action, np) - d.act) / env.dt
+        mujoco.mj_step2(sensing, d)
+        reference.ctrl[:] = d.ctrl
+        mujoco.mj_step(plain, reference)
+        np.testing.assert_array_equal(d.qpos, reference.qpos)
+        np.testing.assert_array_equal(d.qvel, reference.qvel)
+        np.testing.assert_array_equal(d.act, reference.act)
+        if bool(state.done) or not (env.sane(d.qpos, d.qvel, np) and env.upright(d.qpos, np)):
             break
-        native = env.observation(d.qpos, d.qvel, d.act, np)
-        np.testing.assert_allclose(observe(d), native, atol=1e-12)  # the engine's own kinematics
+        mujoco.mj_step1(sensing, d)
+        true = env.observation(d.qpos, d.qvel, d.act, np)
+        np.testing.assert_allclose(native.observe(env, d.act[None], d.sensordata[None])[0], true, atol=1e-12)
         mjx_obs = np.asarray(state.obs, np.float64)
-        np.testing.assert_allclose(mjx_obs[:26], native[:26], atol=2e-6)  # rest lengths, positions (m)
-        np.testing.assert_allclose(mjx_obs[26:], native[26:], atol=5e-5)  # velocities (m/s)
+        np.testing.assert_allclose(mjx_obs[:26], true[:26], atol=2e-6)  # rest lengths, positions (m)
+        np.testing.assert_allclose(mjx_obs[26:], true[26:], atol=5e-5)  # velocities (m/s)
         compared += 1
     assert compared >= 250  # the landing (about step 100) and well past it were compared
     assert np.ptp(d.act) > 1e-3  # the motors really moved apart
+
+
+def test_episodes_run_together_are_the_episodes_run_alone() -> None:
+    """`run_episodes` on a batch whose episodes differ in everything a row can differ in (controller,
+    hold, push, latency, noise, parameter scales, end step, trace) gives each episode exactly, bit for
+    bit, what it gives that episode alone: rows do not leak into each other as others end."""
+    loaded, raw = load_policy(PAPER_POLICY)
+    params = dataclasses.replace(from_dict(raw).env, horizon_steps=2500)
+    task = HopperTask(params)
+    c = Conditions.nominal(params.drop_height, 6, np)
+    fields = {
+        "hold": [1, 3, 1, 2, 1, 1],
+        "latency_steps": [0, 0, 2, 0, 1, 0],
+        "position_noise_m": [0.0, 0.0, 0.0, 1e-3, 0.0, 0.0],
+        "velocity_noise_m_s": [0.0, 0.0, 0.0, 1e-2, 0.0, 0.0],
+        "frame_mass_scale": [1.0, 1.0, 1.0, 1.0, 1.2, 1.0],
+        "push_start_step": [0, 0, 0, 0, 0, 600],
+        "push_end_step": [0, 0, 0, 0, 0, 700],
+        "end_step": [NO_END_STEP] * 5 + [2000],
+    }
+    c = dataclasses.replace(c, **{k: np.array(v, np.asarray(getattr(c, k)).dtype) for k, v in fields.items()})
+    c = dataclasses.replace(c, push_force=np.array([[0.0, 0.0, 0.0]] * 5 + [[15.0, 5.0, 0.0]]))
+    rngs = jax.random.split(jax.random.PRNGKey(4), 6)
+    qpos, qvel = native.NativeEvaluator(HopperEnv(params), workers=1).starts(rngs, c)
+    controllers = ["zero", "policy", "policy", "policy", "lqr", "policy"]
+    specs = [
+        native.EpisodeSpec(
+            qpos[i], qvel[i], controllers[i], c.row(i), noise_seed=i, every=25 * (i % 2), count=60
+        )
+        for i in range(6)
+    ]
+    policy = native.NativePolicy.of(loaded)
+    together = native.run_episodes(task, policy, specs, params.horizon_steps)
+    lengths = [steps for steps, _ in together]
+    assert len(set(lengths)) >= 4, lengths  # they end at different times
+    for spec, (steps, trace) in zip(specs, together, strict=True):
+        ((alone, alone_trace),) = native.run_episodes(task, policy, [spec], params.horizon_steps)
+        assert steps == alone
+        assert (trace is None) == (alone_trace is None) == (spec.every == 0)
+        if trace is not None:
+            for key in trace:
+                np.testing.assert_array_equal(trace[key], alone_trace[key])
 
 
 def test_native_and_mjx_evaluators_give_the_same_episodes() -> None:
