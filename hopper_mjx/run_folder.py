@@ -136,16 +136,20 @@ class RunFolder:
 
     # --- checkpoints --------------------------------------------------------------------------------
 
-    def _checkpoint_manager(self) -> ocp.CheckpointManager:
+    def _checkpoint_manager(self, writes: bool) -> ocp.CheckpointManager:
+        """A manager of the run's checkpoints. Only the one that `writes` removes the unfinished writes
+        a killed run left: orbax does that in a background thread, and a reading manager's thread,
+        still deleting when the writer's started on the same folders, made the writer's fail
+        (FileNotFoundError in `save`, seen once in the SIGKILL-during-a-write test)."""
         return ocp.CheckpointManager(
             self.path / "checkpoints",
             options=ocp.CheckpointManagerOptions(
-                max_to_keep=3, enable_async_checkpointing=False, cleanup_tmp_directories=True
+                max_to_keep=3, enable_async_checkpointing=False, cleanup_tmp_directories=writes
             ),
         )
 
     def open_checkpoints(self) -> None:
-        self._manager = self._checkpoint_manager()
+        self._manager = self._checkpoint_manager(writes=True)
 
     def save_checkpoint(self, step: int, tree: Any) -> None:
         """Write checkpoint `step` unless it is already the newest one."""
@@ -168,7 +172,7 @@ class RunFolder:
         of `template`, or None when the run has no checkpoint yet (see the module docstring for the
         unreadable ones). All processes must agree on the step restored."""
         abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, template)
-        manager = self._checkpoint_manager()
+        manager = self._checkpoint_manager(writes=False)
         problems: dict[int, str] = {}
         found: tuple[int, Any] | None = None
         try:
