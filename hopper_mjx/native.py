@@ -133,7 +133,8 @@ def _lqr(task: HopperTask) -> LQRController:
 
 class _Batch:
     """The MjData of a batch of episodes (each with its own model) and views of the fields the loop
-    reads and writes, taken once: a field's view costs more than the copy out of it."""
+    reads and writes, taken once: going through MjData each step costs up to a microsecond an access
+    (1.2 us for the warning counter, measured), more than copying out of a kept view."""
 
     def __init__(self, task: HopperTask, specs: list[EpisodeSpec]):
         base = sensing_model(task)
