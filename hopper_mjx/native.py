@@ -233,7 +233,9 @@ def run_episodes(
             for j in np.flatnonzero([i in noise for i in deciding]):
                 i = deciding[j]
                 sensed[j] += noise_scale[i] * noise[i].standard_normal(sensed.shape[1])
-            action = _decide(task, policy, controller[deciding], act[deciding], batch, deciding, sensed, hold)
+            action = _decide(
+                task, policy, controller[deciding], act[deciding], hold[deciding], sensed, batch, deciding
+            )
             finite = np.all(np.isfinite(action), axis=1)
             alive[deciding[~finite]] = False
             ok = deciding[finite]
@@ -244,8 +246,8 @@ def run_episodes(
             for i in live[push != pushing[live]]:
                 pushing[i] = not pushing[i]
                 batch.push[i][:] = rows.push_force[i] if pushing[i] else 0.0
-            batch.step(live.tolist(), (target[live] - act[live]) / task.dt, first=repeat == 0)
             rows_now = live.tolist()
+            batch.step(rows_now, (target[live] - act[live]) / task.dt, first=repeat == 0)
             qpos, qvel = batch.gather(batch.qpos, rows_now), batch.gather(batch.qvel, rows_now)
             act[live] = batch.gather(batch.act, rows_now)
             reset = batch.gather(batch.warnings, rows_now)[:, BADQACC] > 0
@@ -280,21 +282,21 @@ def _decide(
     policy: NativePolicy,
     controllers: np.ndarray,
     act: np.ndarray,
+    hold: np.ndarray,
+    sensed: np.ndarray,
     batch: _Batch,
     rows: np.ndarray,
-    sensed: np.ndarray,
-    hold: np.ndarray,
 ) -> np.ndarray:
-    """The actions of the episodes `rows` deciding this control step (their controllers, rest lengths
-    and sensed observations), each by its own controller: the policy on what it senses, the LQR on
-    the true state over its hold, or zero."""
+    """The actions of the episodes `rows` of `batch` deciding this control step (their controllers,
+    rest lengths, holds and sensed observations), each by its own controller: the policy on what it
+    senses, the LQR on the true state over its hold, or zero."""
     action = np.zeros((len(rows), task.action_size))
     by_policy = controllers == "policy"
     if by_policy.any():
         action[by_policy] = policy(sensed[by_policy])
     for j in np.flatnonzero(controllers == "lqr"):
         i = rows[j]
-        period_s = int(hold[i]) * task.action_repeat * task.dt
+        period_s = int(hold[j]) * task.action_repeat * task.dt
         velocity = _lqr(task).native_velocity(batch.qpos[i], batch.qvel[i], act[j])
         action[j] = task.action_for_target(act[j], act[j] + velocity * period_s)
     return action
