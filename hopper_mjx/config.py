@@ -93,6 +93,13 @@ class ARSConfig:
     their group's mean instead of around the mean of all: when the groups' conditions spread the
     returns (pushes at 2-15 s end episodes seconds apart), the std of all returns measures that
     spread, not the differences between directions that the step is made of, and shrinks the step.
+
+    `rollout_solver_tolerance` and `rollout_solver_ls_iterations` (None: as the MJCF has them)
+    replace the Newton solver's settings in the perturbed rollouts only: a looser tolerance lets a
+    step's solver stop sooner (1e-5 with 3 line-search steps: iterations 5-19% faster, measured; a
+    1 m drop's position 1.5 s later moves by 3 um). The rollouts only rank directions; every
+    evaluation (in training, and `hopper-mjx evaluate` on both engines) runs the model as written,
+    so a run's reported success is measured on the physics of every table.
     """
 
     num_directions: int = 32
@@ -104,6 +111,8 @@ class ARSConfig:
     noise_std_end: float | None = None
     noise_decay: tuple[int, int] = (0, 0)
     returns_std_within_groups: bool = False
+    rollout_solver_tolerance: float | None = None
+    rollout_solver_ls_iterations: int | None = None
 
     def validate(self) -> None:
         group = self.directions_per_condition
@@ -116,6 +125,10 @@ class ARSConfig:
             "noise_std_end": self.noise_std_end is None or self.noise_std_end > 0,
             "noise_decay": all(0 <= v <= 1_000_000 for v in self.noise_decay),
             "optimizer": self.optimizer in ("sgd", "adam"),
+            "rollout_solver_tolerance": self.rollout_solver_tolerance is None
+            or 0 < self.rollout_solver_tolerance < 1,
+            "rollout_solver_ls_iterations": self.rollout_solver_ls_iterations is None
+            or 1 <= self.rollout_solver_ls_iterations <= 1000,
         }
         _raise_first(checks, self)
         groups = self.num_directions // group

@@ -367,11 +367,25 @@ class HopperEnv(HopperTask):
     existed and the scales are ignored: batching the model per row costs about a quarter more per
     MJX step (0.146 s against 0.118 s for 100 steps of 64 rows, measured; nearly all of it the
     masses), and it changes how XLA vectorises the physics, so float32 results of the task's own
-    runs would change in their last bits."""
+    runs would change in their last bits.
 
-    def __init__(self, params: EnvParams = EnvParams(), vary_parameters: bool = False):
+    `solver_tolerance` and `solver_ls_iterations` replace the MJCF's Newton `tolerance` and
+    `ls_iterations` in this environment's MJX model (None: as written), for ARS's perturbed rollouts
+    (`ARSConfig.rollout_solver_tolerance`); what a run reports is evaluated on the model as written."""
+
+    def __init__(
+        self,
+        params: EnvParams = EnvParams(),
+        vary_parameters: bool = False,
+        solver_tolerance: float | None = None,
+        solver_ls_iterations: int | None = None,
+    ):
         super().__init__(params)
         self.vary_parameters = vary_parameters
+        if solver_tolerance is not None:
+            self.mj_model.opt.tolerance = solver_tolerance
+        if solver_ls_iterations is not None:
+            self.mj_model.opt.ls_iterations = solver_ls_iterations
         # On this process's own device: in a multi-process run jax.devices()[0] may belong to another.
         device = jax.local_devices()[0]
         self.model = mjx.put_model(self.mj_model, device=device)

@@ -104,8 +104,10 @@ def _build(
     num_devices: int | str,
 ) -> tuple[HopperEnv, ARS, Callable[..., jax.Array]]:
     env = HopperEnv(env_params, vary_parameters=ranges.varies_parameters)
+    solver = ars_cfg.rollout_solver_tolerance, ars_cfg.rollout_solver_ls_iterations
+    rollout_env = HopperEnv(env_params, ranges.varies_parameters, *solver)
     mesh = device_mesh(None if num_devices == "all" else int(num_devices))
-    ars = ARS(env, ars_cfg, mesh, ranges, policy_cfg, chunk_control_steps)
+    ars = ARS(rollout_env, ars_cfg, mesh, ranges, policy_cfg, chunk_control_steps)
     return env, ars, make_evaluator(env, mesh, chunk_control_steps)
 
 

@@ -10,6 +10,7 @@ import jax
 import numpy as np
 import pytest
 from conftest import TINY, learning_columns
+from mujoco import mjx
 
 from hopper_mjx import cli
 from hopper_mjx.conditions import Conditions
@@ -115,6 +116,10 @@ def test_every_shipped_config_is_valid(path: Path, monkeypatch) -> None:
         ({"ars": {"directions_per_condition": 0}}, "ars.directions_per_condition"),
         ({"ars": {"noise_std_end": 0.0}}, "ars.noise_std_end"),
         ({"ars": {"noise_decay": [10, -1]}}, "ars.noise_decay"),
+        ({"ars": {"rollout_solver_tolerance": 0.0}}, "ars.rollout_solver_tolerance: value 0.0"),
+        ({"ars": {"rollout_solver_tolerance": 1.5}}, "ars.rollout_solver_tolerance: value 1.5"),
+        ({"ars": {"rollout_solver_ls_iterations": 0}}, "ars.rollout_solver_ls_iterations: value 0"),
+        ({"ars": {"rollout_solver_ls_iterations": 2.0}}, "ars.rollout_solver_ls_iterations: expected int"),
         ({"ars": {"returns_std_within_groups": True}}, "ars.returns_std_within_groups: true needs groups"),
         ({"env": {"control_frequency_hz": 300.0}}, "env.control_frequency_hz"),
         ({"env": {"horizon_steps": 1.5}}, "env.horizon_steps: expected int"),
@@ -209,6 +214,25 @@ def test_short_hopper_run_beats_the_zero_policy(tmp_path):
     learned = float(np.mean(evaluate(policy, key, starts))) * env.dt
     zero = float(np.mean(evaluate(LinearPolicy.zero(), key, starts))) * env.dt
     assert learned >= 1.4 * zero, (learned, zero)
+
+
+def test_the_rollout_solver_settings_reach_the_rollouts_only():
+    """`ars.rollout_solver_*` set the perturbed rollouts' MJX solver; the evaluator's model stays as
+    written. After a touchdown (the solver's constraints are the contacts) the two models' states
+    part, and stay close."""
+    ars_cfg = dataclasses.replace(TINY.ars, rollout_solver_tolerance=1e-5, rollout_solver_ls_iterations=2)
+    env, ars, _ = build(dataclasses.replace(TINY, ars=ars_cfg))
+    written = HopperTask(TINY.env).mj_model.opt
+    solver = lambda e: (float(e.model.opt.tolerance), e.model.opt.ls_iterations)  # noqa: E731
+    assert solver(env) == (np.float32(written.tolerance), written.ls_iterations)
+    assert solver(ars.env) == (np.float32(1e-5), 2)
+    start = env.reset(jax.random.PRNGKey(0)).data
+
+    def landing(model):
+        return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), start, None, 150)[0].qpos
+
+    reference, loose = (np.asarray(jax.jit(landing)(e.model)) for e in (env, ars.env))
+    assert 0 < np.abs(reference - loose).max() < 1e-4
 
 
 def test_overwrite_says_what_it_deletes_and_starts_over(uninterrupted, tmp_path, capsys):
