@@ -392,6 +392,11 @@ class HopperEnv(HopperTask):
         self._qpos0 = jnp.asarray(self.qpos0, dtype=jnp.float32)
         self._act0 = jnp.asarray(self.act0, dtype=jnp.float32)
         self._data0 = mjx.make_data(self.model, device=device)
+        # `step` for batched programs (hopper_mjx.rollout): Python traces MJX's step once per process
+        # and every program and batch size batches that trace, instead of tracing it again under each
+        # vmap (a paper.json iteration traced in 6 s instead of 12). `inline` keeps the compiled
+        # programs as they were: as a nested call, the iterations ran 20-50% slower (measured).
+        self.traced_step = jax.jit(self.step, inline=True)
 
     def nominal(self) -> Conditions:
         """One episode's conditions as the task is written."""

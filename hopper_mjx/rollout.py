@@ -108,7 +108,7 @@ def _run(
     sizes, padded = group_sizes(n), stepped_rows(n)
     params, state0 = _pad_rows((params, state0), padded)
     state0 = dataclasses.replace(state0, done=state0.done | (jnp.arange(padded) >= n))
-    step = jax.vmap(lambda p, s: env.step(s, policy(p, s)))
+    step = jax.vmap(lambda p, s: env.traced_step(s, policy(p, s)))
 
     def advance(p, state, acc):
         def one(carry, _):

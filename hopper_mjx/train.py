@@ -105,7 +105,8 @@ def _build(
 ) -> tuple[HopperEnv, ARS, Callable[..., jax.Array]]:
     env = HopperEnv(env_params, vary_parameters=ranges.varies_parameters)
     solver = ars_cfg.rollout_solver_tolerance, ars_cfg.rollout_solver_ls_iterations
-    rollout_env = HopperEnv(env_params, ranges.varies_parameters, *solver)
+    # The same env where it can be: the evaluation then shares the rollouts' trace of the step.
+    rollout_env = env if solver == (None, None) else HopperEnv(env_params, ranges.varies_parameters, *solver)
     mesh = device_mesh(None if num_devices == "all" else int(num_devices))
     ars = ARS(rollout_env, ars_cfg, mesh, ranges, policy_cfg, chunk_control_steps)
     return env, ars, make_evaluator(env, mesh, chunk_control_steps)
@@ -231,8 +232,11 @@ def _compile_in_background(function: Callable[..., Any], *args: Any) -> threadin
     """Compile the jitted `function` for `args`' shapes in a thread, so that XLA builds it while it
     builds the first training iteration (cold, on the 2-core machine, a 10-iteration paper.json run
     reached its first evaluation at 87 s instead of 108 s). jax.jit keeps the result: a later call
-    with the same shapes runs it. Join the thread before that call, or XLA compiles it a second time."""
-    thread = threading.Thread(target=lambda: function.lower(*args).compile(), daemon=True)
+    with the same shapes runs it. Join the thread before that call, or XLA compiles it a second time.
+    The tracing and lowering (Python, holding the GIL) happen here, before the iteration's: two
+    threads tracing side by side took longer than one after the other."""
+    lowered = function.lower(*args)
+    thread = threading.Thread(target=lowered.compile, daemon=True)
     thread.start()
     return thread
 
