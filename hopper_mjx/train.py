@@ -189,7 +189,9 @@ def iterate(
         key = evaluation_key(cfg, it)
         return ars.policy(state), key, jax.device_get(draw_conditions(jax.random.fold_in(key, 1)))
 
+    iteration = ars.iteration.lower(train_state.state)
     compiling = _compile_in_background(evaluate, *evaluation_inputs(train_state.state, first))
+    iteration.compile()  # jax.jit keeps it for the loop's first call
     for it in range(first, cfg.iterations):
         t0 = time.perf_counter()
         state, m = ars.iteration(train_state.state)
@@ -233,10 +235,11 @@ def _compile_in_background(function: Callable[..., Any], *args: Any) -> threadin
     builds the first training iteration (cold, on the 2-core machine, a 10-iteration paper.json run
     reached its first evaluation at 87 s instead of 108 s). jax.jit keeps the result: a later call
     with the same shapes runs it. Join the thread before that call, or XLA compiles it a second time.
-    The tracing and lowering (Python, holding the GIL) happen here, before the iteration's: two
-    threads tracing side by side took longer than one after the other."""
-    lowered = function.lower(*args)
-    thread = threading.Thread(target=lowered.compile, daemon=True)
+    Start it after the iteration is lowered, before it is compiled: its tracing (Python, holding the
+    GIL) then runs beside XLA's compile or cache read, not beside the iteration's tracing, where
+    the two threads slowed each other (warm, 22.5 s to both programs against 13.0 one after the
+    other, measured)."""
+    thread = threading.Thread(target=lambda: function.lower(*args).compile(), daemon=True)
     thread.start()
     return thread
 
