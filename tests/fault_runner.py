@@ -33,6 +33,7 @@ def _patch_iteration(k: int, sig: signal.Signals) -> None:
                 os.kill(os.getpid(), sig)
             return out
 
+        iteration.lower = jitted.lower  # training lowers and compiles it before the first call
         self.iteration = iteration
 
     ARS.__init__ = init
