@@ -203,6 +203,8 @@ def run_episodes(
     """
     if on_step is not None and len(specs) != 1:
         raise ValueError("on_step watches one episode")
+    if not specs:
+        return []
     n, batch = len(specs), _Batch(task, specs)
     rows = jax.tree_util.tree_map(lambda *x: np.stack(x), *(s.conditions for s in specs))
     horizon = np.minimum(horizon_steps, rows.end_step.astype(np.int64))

@@ -115,6 +115,7 @@ def test_episodes_run_together_are_the_episodes_run_alone() -> None:
         if trace is not None:
             for key in trace:
                 np.testing.assert_array_equal(trace[key], alone_trace[key])
+    assert native.run_episodes(task, policy, [], params.horizon_steps) == []  # no episodes, no error
 
 
 def test_native_and_mjx_evaluators_give_the_same_episodes() -> None:
