@@ -8,7 +8,10 @@ all CPU cores as JAX devices). The peer is what a user without JAX would write: 
 advances every live episode by one control step per call, and numpy computes the observation from
 sensors, the policy and the termination between calls; finished episodes leave the batch. The peer's
 model is the task's MJCF with position, velocity and axis sensors added (the observation's inputs,
-`native.sensing_model`, as the native evaluator uses).
+`native.sensing_model`, as the native evaluator uses). `mujoco.rollout` returns the readings it
+computed at the start of each step, before integrating, so the peer's policy reads the state one
+simulation step (1 ms) old, where MJX's reads the current one: the exact reading would cost a forward
+pass per episode per control step from Python.
 
 Timed: the project's iteration (simulation, statistics and update) against the peer's episodes (its
 update is a few microseconds of numpy and is not counted). Medians of `--reps` after a warm-up; the
