@@ -35,13 +35,16 @@ def main() -> None:
     from hopper_mjx.train import build, start
     from hopper_mjx.warm_start import read_start
 
-    cfg = config_lib.load(args.config)
-    loose = dataclasses.replace(
-        cfg,
-        ars=dataclasses.replace(
-            cfg.ars, rollout_solver_tolerance=args.tolerance, rollout_solver_ls_iterations=args.ls_iterations
-        ),
-    )
+    loaded = config_lib.load(args.config)
+
+    def with_solver(tolerance: float | None, ls_iterations: int | None) -> config_lib.TrainConfig:
+        ars = dataclasses.replace(
+            loaded.ars, rollout_solver_tolerance=tolerance, rollout_solver_ls_iterations=ls_iterations
+        )
+        return dataclasses.replace(loaded, ars=ars)
+
+    cfg = with_solver(None, None)  # the MJCF's settings, whatever the config sets
+    loose = with_solver(args.tolerance, args.ls_iterations)
     env, written, _ = build(cfg)
     _, looser, _ = build(loose)
     state = start(written, cfg.seed, read_start(cfg, env)).state
@@ -50,7 +53,8 @@ def main() -> None:
 
     def timed(ars):
         t0 = time.perf_counter()
-        after, metrics = jax.device_get(ars.iteration(state))
+        after, metrics = jax.block_until_ready(ars.iteration(state))
+        # `after` stays on the devices: fed back as host arrays, it would compile both programs again.
         return time.perf_counter() - t0, int(metrics["sim_steps"]), after
 
     print(
