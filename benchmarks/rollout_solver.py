@@ -51,7 +51,7 @@ def main() -> None:
     for ars in (written, looser):
         jax.block_until_ready(ars.iteration(state))  # compile
 
-    def timed(ars):
+    def timed(ars, state):
         t0 = time.perf_counter()
         after, metrics = jax.block_until_ready(ars.iteration(state))
         # `after` stays on the devices: fed back as host arrays, it would compile both programs again.
@@ -66,9 +66,9 @@ def main() -> None:
     ratios, times = [], ([], [])
     for i in range(args.states):
         if i % 2 == 0:
-            a, b = timed(written), timed(looser)
+            a, b = timed(written, state), timed(looser, state)
         else:
-            b, a = timed(looser), timed(written)
+            b, a = timed(looser, state), timed(written, state)
         ratios.append(b[0] / a[0])
         times[0].append(a[0])
         times[1].append(b[0])
