@@ -79,6 +79,7 @@ def write_table(out: Path, policies: list[str], engines: tuple[str, ...]) -> str
     for label in rows:
         lines.append(f"| {label} | " + " | ".join(columns[c].get(label, "-") for c in names) + " |")
     table = "\n".join(lines) + "\n"
+    out.mkdir(parents=True, exist_ok=True)
     (out / "robustness.md").write_text(table)
     return table
 
@@ -94,6 +95,11 @@ def main() -> None:
     parser.add_argument("--experiments", nargs="+", choices=(*SWEEPS, "long"), default=(*SWEEPS, "long"))
     parser.add_argument("--no-lqr", action="store_true", help="evaluate the policies only")
     args = parser.parse_args()
+    names = [Path(p).stem for p in args.policies]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated or LQR in names:  # one policy's results would overwrite another's, or the LQR's
+        what = f"{', '.join(repeated)} named twice" if repeated else f"'{LQR}' is the LQR's folder"
+        parser.error(f"--policies: {what}: each policy's results go to --out/<its file name>/; rename one")
 
     from hopper_mjx import cli
 
@@ -103,7 +109,6 @@ def main() -> None:
     from hopper_mjx.policy import load_policy
 
     out = Path(args.out)
-    names = [Path(p).stem for p in args.policies]
     runs = [(name, path, "policy") for name, path in zip(names, args.policies, strict=True)]
     if not args.no_lqr:
         runs.append((LQR, args.policies[0], "lqr"))
