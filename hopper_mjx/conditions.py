@@ -222,10 +222,11 @@ class ConditionRanges:
     `push_impulse_n_s` (N s) spread evenly over `push_duration_s`, starting at a time uniform in
     `push_time_s`, in a uniformly drawn horizontal direction. With probability
     `drop_height_focus_probability` a rollout's drop height comes from `drop_height_focus_m` instead
-    of `drop_height_m`: training can oversample the heights a policy finds hardest. Each condition
-    but the push (which has its own probability) is drawn from its range with probability
-    `vary_probability`, and is the task's own otherwise, each condition independently of the others:
-    below 1, fewer rollouts meet every hard condition at once. `stop_after_push_s` (None: never)
+    of `drop_height_m`: training can oversample the heights a policy finds hardest; with probability
+    `hold_focus_probability` its hold comes from `hold_focus` instead of `hold` (the slowest rates,
+    say). Each condition but the push (which has its own probability) is drawn from its range with
+    probability `vary_probability`, and is the task's own otherwise, each condition independently of
+    the others: below 1, fewer rollouts meet every hard condition at once. `stop_after_push_s` (None: never)
     ends a pushed training rollout that long after its push (`ended_after_push`), to spend less
     simulation on the seconds after a recovery; evaluations run every episode to the horizon.
     On the robust recipe's second stage, 3 s saved 31% of the simulated steps but slowed learning
@@ -237,6 +238,8 @@ class ConditionRanges:
     drop_height_focus_probability: float = 0.0
     perturbation_scale: tuple[float, float] = (1.0, 1.0)
     hold: tuple[int, int] = (1, 1)
+    hold_focus: tuple[int, int] = (1, 1)
+    hold_focus_probability: float = 0.0
     push_probability: float = 0.0
     push_impulse_n_s: tuple[float, float] = (0.0, 0.0)
     push_time_s: tuple[float, float] = (2.0, 15.0)
@@ -267,6 +270,9 @@ class ConditionRanges:
             )
         _range("perturbation_scale", self.perturbation_scale, 0.0, 100.0)
         _range("hold", self.hold, 1, 1000)
+        _range("hold_focus", self.hold_focus, 1, 1000)
+        if not 0.0 <= self.hold_focus_probability <= 1.0:
+            raise ValueError(f"hold_focus_probability: {self.hold_focus_probability!r} must be in [0, 1]")
         if not 0.0 <= self.push_probability <= 1.0:
             raise ValueError(f"push_probability: {self.push_probability!r} must be in [0, 1]")
         _range("push_impulse_n_s", self.push_impulse_n_s, 0.0, 1000.0)
@@ -366,6 +372,11 @@ class ConditionRanges:
         )
         nominal = Conditions.nominal(drop_height, n)
         varied = jax.random.bernoulli(next(keys), self.vary_probability, (len(VARIED_FIELDS), n))
+        # The last of the 20 keys, split: the hold's focus leaves every earlier draw as it was.
+        focus_key, hold_key = jax.random.split(next(keys))
+        held = jax.random.bernoulli(focus_key, self.hold_focus_probability, (n,))
+        focus = jax.random.randint(hold_key, (n,), self.hold_focus[0], self.hold_focus[1] + 1, jnp.int32)
+        drawn = drawn.replace(hold=jnp.where(held, focus, drawn.hold))
         drawn = drawn.replace(
             **{
                 name: jnp.where(varied[i], getattr(drawn, name), getattr(nominal, name))

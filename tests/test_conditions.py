@@ -274,6 +274,21 @@ def test_a_height_focus_draws_that_share_of_heights_from_its_range_and_leaves_th
     np.testing.assert_array_equal(focused.push_start_step, plain.push_start_step)
 
 
+def test_a_hold_focus_draws_that_share_of_holds_from_its_range_and_leaves_every_other_draw() -> None:
+    ranges = ConditionRanges(drop_height_m=(0.02, 1.5), hold=(1, 10), push_probability=0.5)
+    key, n = jax.random.PRNGKey(3), 4000
+    plain = jax.device_get(ranges.sample(key, n, 1.0, 1e-3))
+    focused = jax.device_get(
+        dataclasses.replace(ranges, hold_focus=(9, 10), hold_focus_probability=0.4).sample(key, n, 1.0, 1e-3)
+    )
+    moved = focused.hold != plain.hold
+    assert 0.3 < moved.mean() < 0.4  # 40% focused, less the tenth whose own draw was that hold
+    assert set(focused.hold[moved].tolist()) == {9, 10}
+    assert 0.48 < (focused.hold >= 9).mean() < 0.56  # 0.4 + 0.6 * 0.2
+    for name in ("drop_height", "push_force", "push_start_step", "perturbation_scale"):
+        np.testing.assert_array_equal(getattr(focused, name), getattr(plain, name))
+
+
 def test_vary_probability_leaves_that_share_of_each_condition_at_the_task_and_keeps_the_rest() -> None:
     """Below 1, each condition (not the push) of a row is either the full draw's value or the task's,
     independently per condition, about `vary_probability` of the rows the former."""
@@ -346,6 +361,8 @@ def test_both_engines_agree_under_changed_conditions() -> None:
         ("stop_after_push_s", 0.0),
         ("drop_height_focus_m", [0.5, 0.2]),
         ("drop_height_focus_probability", -0.1),
+        ("hold_focus", [0, 10]),
+        ("hold_focus_probability", 1.5),
         ("vary_probability", 1.5),
     ],
 )
