@@ -205,6 +205,11 @@ def _range(name: str, value: tuple[float, float], low: float, high: float = math
         raise ValueError(f"{name}: [{lo!r}, {hi!r}] must be a range [low, high] with low <= high, {bound}")
 
 
+def _fraction(name: str, value: float) -> None:
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"{name}: {value!r} must be in [0, 1]")
+
+
 @dataclasses.dataclass(frozen=True)
 class ConditionRanges:
     """How training draws each rollout's conditions (the + and - rollout of a direction share them).
@@ -226,8 +231,8 @@ class ConditionRanges:
     `hold_focus_probability` its hold comes from `hold_focus` instead of `hold` (the slowest rates,
     say). Each condition but the push (which has its own probability) is drawn from its range with
     probability `vary_probability`, and is the task's own otherwise, each condition independently of
-    the others: below 1, fewer rollouts meet every hard condition at once. `stop_after_push_s` (None: never)
-    ends a pushed training rollout that long after its push (`ended_after_push`), to spend less
+    the others: below 1, fewer rollouts meet every hard condition at once. `stop_after_push_s`
+    (None: never) ends a pushed training rollout that long after its push (`ended_after_push`), to spend less
     simulation on the seconds after a recovery; evaluations run every episode to the horizon.
     On the robust recipe's second stage, 3 s saved 31% of the simulated steps but slowed learning
     more than that (README, Robustness).
@@ -264,17 +269,12 @@ class ConditionRanges:
         if self.drop_height_m is not None:
             _range("drop_height_m", self.drop_height_m, 0.0, 10.0)
         _range("drop_height_focus_m", self.drop_height_focus_m, 0.0, 10.0)
-        if not 0.0 <= self.drop_height_focus_probability <= 1.0:
-            raise ValueError(
-                f"drop_height_focus_probability: {self.drop_height_focus_probability!r} must be in [0, 1]"
-            )
+        _fraction("drop_height_focus_probability", self.drop_height_focus_probability)
         _range("perturbation_scale", self.perturbation_scale, 0.0, 100.0)
         _range("hold", self.hold, 1, 1000)
         _range("hold_focus", self.hold_focus, 1, 1000)
-        if not 0.0 <= self.hold_focus_probability <= 1.0:
-            raise ValueError(f"hold_focus_probability: {self.hold_focus_probability!r} must be in [0, 1]")
-        if not 0.0 <= self.push_probability <= 1.0:
-            raise ValueError(f"push_probability: {self.push_probability!r} must be in [0, 1]")
+        _fraction("hold_focus_probability", self.hold_focus_probability)
+        _fraction("push_probability", self.push_probability)
         _range("push_impulse_n_s", self.push_impulse_n_s, 0.0, 1000.0)
         _range("push_time_s", self.push_time_s, 0.0, 1e6)  # int32 steps of 1 ms reach 2e6 s
         if not 0.0 < self.push_duration_s <= 10.0:
@@ -284,8 +284,7 @@ class ConditionRanges:
         _range("position_noise_m", self.position_noise_m, 0.0, 1.0)
         _range("velocity_noise_m_s", self.velocity_noise_m_s, 0.0, 10.0)
         _range("latency_steps", self.latency_steps, 0, MAX_LATENCY_STEPS)
-        if not 0.0 <= self.vary_probability <= 1.0:
-            raise ValueError(f"vary_probability: {self.vary_probability!r} must be in [0, 1]")
+        _fraction("vary_probability", self.vary_probability)
         for name in ("ramp_start_iteration", "ramp_iterations"):
             if not 0 <= getattr(self, name) <= 1_000_000:
                 raise ValueError(f"{name}: {getattr(self, name)!r} must be in [0, 1000000]")
@@ -293,8 +292,7 @@ class ConditionRanges:
             raise ValueError(
                 f"push_ramp: {list(self.push_ramp)!r} must be [start, iterations], each in [0, 1000000]"
             )
-        if not 0.0 <= self.push_ramp_from <= 1.0:
-            raise ValueError(f"push_ramp_from: {self.push_ramp_from!r} must be in [0, 1]")
+        _fraction("push_ramp_from", self.push_ramp_from)
         if self.push_ramp_from > 0.0 and self.push_ramp is None:
             raise ValueError("push_ramp_from: needs a push_ramp of its own to start from")
         if self.stop_after_push_s is not None and not 0.0 < self.stop_after_push_s <= 1e6:
@@ -342,8 +340,10 @@ class ConditionRanges:
         def uniform(bounds: tuple[float, float]) -> jax.Array:
             return jax.random.uniform(next(keys), (n,), minval=bounds[0], maxval=bounds[1])
 
-        def integers(bounds: tuple[int, int]) -> jax.Array:
-            return jax.random.randint(next(keys), (n,), bounds[0], bounds[1] + 1, jnp.int32)
+        def integers(bounds: tuple[int, int], key: jax.Array | None = None) -> jax.Array:
+            return jax.random.randint(
+                next(keys) if key is None else key, (n,), bounds[0], bounds[1] + 1, jnp.int32
+            )
 
         heights = self.drop_height_m or (drop_height, drop_height)
         pushed = jax.random.bernoulli(next(keys), self.push_probability, (n,))
@@ -375,8 +375,7 @@ class ConditionRanges:
         # The last of the 20 keys, split: the hold's focus leaves every earlier draw as it was.
         focus_key, hold_key = jax.random.split(next(keys))
         held = jax.random.bernoulli(focus_key, self.hold_focus_probability, (n,))
-        focus = jax.random.randint(hold_key, (n,), self.hold_focus[0], self.hold_focus[1] + 1, jnp.int32)
-        drawn = drawn.replace(hold=jnp.where(held, focus, drawn.hold))
+        drawn = drawn.replace(hold=jnp.where(held, integers(self.hold_focus, hold_key), drawn.hold))
         drawn = drawn.replace(
             **{
                 name: jnp.where(varied[i], getattr(drawn, name), getattr(nominal, name))
