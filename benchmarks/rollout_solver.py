@@ -7,7 +7,7 @@ on with the MJCF's iteration. A shared, noisy machine changes both timings of a 
 unpaired runs on different days could not separate from the solver's effect. Prints one markdown
 row per state and the medians.
 
-    python benchmarks/rollout_solver.py [--config experiments/configs/robust_stage2.json]
+    python benchmarks/rollout_solver.py [--config experiments/configs/previous_robust_stage2.json]
         [--tolerance 1e-5] [--ls-iterations 3] [--states 6]
 """
 
@@ -23,7 +23,7 @@ from hopper_mjx import cli
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--config", default="experiments/configs/robust_stage2.json")
+    parser.add_argument("--config", default="experiments/configs/previous_robust_stage2.json")
     parser.add_argument("--tolerance", type=float, default=1e-5)
     parser.add_argument("--ls-iterations", type=int, default=3)
     parser.add_argument("--states", type=int, default=6)

@@ -9,8 +9,8 @@ the update) and those pushed at `--hard-push` N s or more, and how many of each 
 and the std of the returns the update is divided by: around the mean of all (the paper's) and around
 each group's mean (`ars.returns_std_within_groups`; the same with groups of one).
 
-Usage: python experiments/direction_ranking.py [--config experiments/configs/robust.json]
-       [--policy policies/robust_stage1.npz] [--noise 0.1 0.03 0.01] [--iterations 2] [--seed 100]
+Usage: python experiments/direction_ranking.py [--config experiments/configs/previous_robust.json]
+       [--policy policies/previous_robust_stage1.npz] [--noise 0.1 0.03 0.01] [--iterations 2] [--seed 100]
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ from hopper_mjx.warm_start import read_start
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--config", default="experiments/configs/robust.json")
-    parser.add_argument("--policy", default="policies/robust_stage1.npz")
+    parser.add_argument("--config", default="experiments/configs/previous_robust.json")
+    parser.add_argument("--policy", default="policies/previous_robust_stage1.npz")
     parser.add_argument("--noise", type=float, nargs="+", default=[0.1, 0.03, 0.01], help="noise_std")
     parser.add_argument("--iterations", type=int, default=2, help="iterations drawn per noise")
     parser.add_argument("--seed", type=int, default=100, help="RNG seed of the first iteration")

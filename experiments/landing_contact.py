@@ -9,7 +9,8 @@ at the moment a corner first touches, for the episodes that stood and those that
 plots falls and clearance against the drop height, one line per policy, and, for the drops from
 `--scatter-height`, each episode's peak elevation against its elevation at the first touch.
 
-Usage: python experiments/landing_contact.py [--policies policies/paper.npz policies/robust_stage1.npz]
+Usage: python experiments/landing_contact.py
+       [--policies policies/paper.npz policies/previous_robust_stage1.npz]
        [--heights 0.1 0.2 ...] [--episodes 20] [--engine mjx] [--scatter-height 0.3]
        [--out docs/results/landing_contact.png]
 """
@@ -81,7 +82,9 @@ def _median(values: np.ndarray) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--policies", nargs="+", default=["policies/paper.npz", "policies/robust_stage1.npz"])
+    parser.add_argument(
+        "--policies", nargs="+", default=["policies/paper.npz", "policies/previous_robust_stage1.npz"]
+    )
     parser.add_argument(
         "--heights",
         nargs="+",

@@ -8,7 +8,7 @@ leg tilt, how long the motor of the cable the policy shortens most ran at its fu
 `ctrlrange`, 0.3 m/s in `assets/hopper.xml`) and how short that cable's rest length got (the model's
 floor is 1 mm). The figure shows one direction's traces around the push, one column per policy.
 
-Usage: python experiments/push_response.py [--policies policies/robust_stage1.npz]
+Usage: python experiments/push_response.py [--policies policies/previous_robust_stage1.npz]
        [--impulses 1 1.5 1.75 2 2.5] [--engine mjx] [--seed 0] [--out docs/results/push_response.png]
 """
 
@@ -125,7 +125,7 @@ def figure(runs: dict[str, dict], impulses: list[float], push_s: float, out: Pat
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--policies", nargs="+", default=["policies/robust_stage1.npz"])
+    parser.add_argument("--policies", nargs="+", default=["policies/previous_robust_stage1.npz"])
     parser.add_argument("--impulses", nargs="+", type=float, default=[1.0, 1.5, 1.75, 2.0, 2.5])
     parser.add_argument("--directions", type=int, default=8)
     parser.add_argument("--push-time", type=float, default=5.0)

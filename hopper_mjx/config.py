@@ -96,7 +96,7 @@ class ARSConfig:
 
     `rollout_solver_tolerance` and `rollout_solver_ls_iterations` (None: as the MJCF has them)
     replace the Newton solver's settings in the perturbed rollouts only: a looser tolerance lets a
-    step's solver stop sooner (1e-5 with 3 line-search steps: the same robust_stage2.json iterations,
+    step's solver stop sooner (1e-5 with 3 line-search steps: the same previous_robust_stage2.json iterations,
     same directions, starts and conditions, took a median 0.78 of the time, measured with
     benchmarks/rollout_solver.py; a 1 m drop's position 1.5 s later moves by 3 um). The rollouts
     only rank directions; every evaluation (in training, and `hopper-mjx evaluate` on both engines)
