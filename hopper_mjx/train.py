@@ -25,6 +25,7 @@ checkpoint.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import dataclasses
 import functools
@@ -40,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hopper_mjx import config as config_lib
-from hopper_mjx import distributed
+from hopper_mjx import distributed, programs
 from hopper_mjx.ars import ARS, ARSState
 from hopper_mjx.conditions import ConditionRanges
 from hopper_mjx.config import ARSConfig, PolicyConfig, TrainConfig
@@ -189,12 +190,18 @@ def iterate(
         key = evaluation_key(cfg, it)
         return ars.policy(state), key, jax.device_get(draw_conditions(jax.random.fold_in(key, 1)))
 
-    iteration = ars.iteration.lower(train_state.state)
-    compiling = _compile_in_background(evaluate, *evaluation_inputs(train_state.state, first))
-    iteration.compile()  # jax.jit keeps it for the loop's first call
+    store, description = programs.folder(), program_description(cfg)
+    stored = functools.partial(programs.stored, description=description, mesh=ars.mesh, store=store)
+    iteration = stored(ars.iteration, "iteration", train_state.state)
+    lowered = iteration.lower(train_state.state)
+    evaluation = _compile_in_background(
+        lambda *args: stored(evaluate, "evaluate", *args),
+        *evaluation_inputs(train_state.state, first),
+    )
+    lowered.compile()  # jax.jit keeps it for the loop's first call
     for it in range(first, cfg.iterations):
         t0 = time.perf_counter()
-        state, m = ars.iteration(train_state.state)
+        state, m = iteration(train_state.state)
         m = jax.device_get(m)
         elapsed = time.perf_counter() - t0
         row: Row = {
@@ -213,8 +220,7 @@ def iterate(
         last, new_best = it + 1 == cfg.iterations, False
         if (it + 1) % cfg.evaluation.every == 0 or last:
             policy, key, conditions = evaluation_inputs(state, it + 1)
-            compiling.join()
-            lengths = np.asarray(evaluate(policy, key, conditions))
+            lengths = np.asarray(evaluation.result()(policy, key, conditions))
             row["eval/mean_length_s"] = float(lengths.mean() * env.dt)
             row["eval/success"] = float((lengths >= cfg.env.horizon_steps).mean())
             if row["eval/mean_length_s"] > float(train_state.best_score):
@@ -230,18 +236,37 @@ def iterate(
             return
 
 
-def _compile_in_background(function: Callable[..., Any], *args: Any) -> threading.Thread:
-    """Compile the jitted `function` for `args`' shapes in a thread, so that XLA builds it while it
-    builds the first training iteration (cold, on the 2-core machine, a 10-iteration paper.json run
-    reached its first evaluation at 87 s instead of 108 s). jax.jit keeps the result: a later call
-    with the same shapes runs it. Join the thread before that call, or XLA compiles it a second time.
-    Start it after the iteration is lowered, before it is compiled: its tracing (Python, holding the
-    GIL) then runs beside XLA's compile or cache read, not beside the iteration's tracing, where
-    the two threads slowed each other (warm, 22.5 s to both programs against 13.0 one after the
-    other, measured)."""
-    thread = threading.Thread(target=lambda: function.lower(*args).compile(), daemon=True)
-    thread.start()
-    return thread
+def _compile_in_background(
+    program: Callable[..., Callable[..., Any]], *args: Any
+) -> concurrent.futures.Future[Callable[..., Any]]:
+    """The jitted function `program(*args)` (the evaluation, from the program store), compiled for
+    `args`' shapes in a thread, so that XLA builds it while it builds the first training iteration
+    (cold, on the 2-core machine, a 10-iteration paper.json run reached its first evaluation at 87 s
+    instead of 108 s). jax.jit keeps the executable for later calls of the future's result with the
+    same shapes. Start it after the iteration is lowered, before it is compiled: its tracing (Python,
+    holding the GIL) then runs beside XLA's compile or cache read, not beside the iteration's
+    tracing, where the two threads slowed each other (warm, 22.5 s to both programs against 13.0 one
+    after the other, measured)."""
+
+    future: concurrent.futures.Future[Callable[..., Any]] = concurrent.futures.Future()
+
+    def build() -> None:
+        try:
+            function = program(*args)
+            function.lower(*args).compile()
+            future.set_result(function)
+        except BaseException as err:  # raised again where the result is asked for
+            future.set_exception(err)
+
+    threading.Thread(target=build, daemon=True).start()  # a stopped run does not wait for it
+    return future
+
+
+def program_description(cfg: TrainConfig) -> str:
+    """What the ARS iteration and the evaluation of `cfg` compute besides their arguments: the config
+    sections `build` reads (the program store's key, `hopper_mjx.programs`)."""
+    parts = (cfg.env, cfg.conditions, cfg.ars, cfg.policy, cfg.runtime.chunk_control_steps)
+    return repr(parts)
 
 
 def _export(

@@ -22,7 +22,7 @@ import contextlib
 import dataclasses
 import io
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +34,7 @@ import pytest
 # Two CPU devices, as the CLI sets up on this 2-core machine, so the sharded rollout path is tested.
 jax.config.update("jax_num_cpu_devices", 2)
 
+from hopper_mjx import programs  # noqa: E402
 from hopper_mjx.conditions import Conditions  # noqa: E402
 from hopper_mjx.config import ARSConfig, EvaluationConfig, RuntimeConfig, TrainConfig  # noqa: E402
 from hopper_mjx.env import ACTION_SIZE, EnvParams, HopperEnv, State  # noqa: E402
@@ -130,6 +131,18 @@ def edit_start(
     if steps is not None:
         new = dataclasses.replace(new, steps=jnp.asarray(steps, jnp.int32))
     return new
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_program_store() -> Iterator[None]:
+    """An in-process `hopper-mjx` command turns JAX's compilation cache on for the rest of the session,
+    and with it the program store, which would then stand between a test and the functions it hands
+    to `iterate` or the evaluator. The store is tested with folders of its own
+    (tests/test_programs.py) and in the CLI's own processes (tests/test_faults.py). Session-wide, so
+    that it also holds for the session's shared evaluators and builds."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(programs, "folder", lambda: None)
+        yield
 
 
 @pytest.fixture(scope="session")

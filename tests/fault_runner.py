@@ -16,27 +16,29 @@ import sys
 
 from orbax.checkpoint._src.path import atomicity
 
-from hopper_mjx import cli
-from hopper_mjx.ars import ARS
+from hopper_mjx import cli, programs
 
 
 def _patch_iteration(k: int, sig: signal.Signals) -> None:
-    build_ars = ARS.__init__
+    """Wrap the iteration program that training gets from the program store (whether or not it was
+    stored: the store hands back the jitted function itself when there is no cache)."""
+    store = programs.stored
 
-    def init(self: ARS, *args, **kwargs) -> None:
-        build_ars(self, *args, **kwargs)
-        jitted = self.iteration
+    def stored(function, name, *args, **kwargs):
+        program = store(function, name, *args, **kwargs)
+        if name != "iteration":
+            return program
 
         def iteration(state):
-            out = jitted(state)
+            out = program(state)
             if int(state.iteration) + 1 == k:
                 os.kill(os.getpid(), sig)
             return out
 
-        iteration.lower = jitted.lower  # training lowers and compiles it before the first call
-        self.iteration = iteration
+        iteration.lower = program.lower  # training lowers and compiles it before the first call
+        return iteration
 
-    ARS.__init__ = init
+    programs.stored = stored
 
 
 def _patch_checkpoint(k: int, sig: signal.Signals) -> None:

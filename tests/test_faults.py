@@ -88,25 +88,29 @@ def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, i
         results[name] = (root / name, proc.returncode, err)
 
     finish(first, launch(first))
-    (root / CACHE_AFTER_FIRST).write_text("\n".join(sorted(e.name for e in (root / "xla").iterdir())))
+    xla = root / "xla"
+    entries = [*xla.iterdir(), *(xla / "traced").iterdir()]
+    (root / CACHE_AFTER_FIRST).write_text("\n".join(sorted(str(e.relative_to(xla)) for e in entries)))
     for name, proc in [(name, launch(name)) for name in others]:
         finish(name, proc)
     return results
 
 
-def test_cli_runs_keep_their_compiled_programs_in_the_cache_folder(crashed) -> None:
-    """The CLI's persistent compilation cache: the first run of TINY writes its iteration and
-    evaluation there, and the three runs of the same shapes after it load them instead of compiling
-    them again (they add no entry for either)."""
+def test_cli_runs_keep_their_traced_and_compiled_programs_in_the_cache_folder(crashed) -> None:
+    """The CLI's caches: the first run of TINY stores its traced iteration and evaluation in
+    `traced/` and their executables in XLA's cache, and the three runs of the same shapes after it
+    read both instead of tracing and compiling again (they add no entry to either). That those runs
+    compute exactly what the in-process runs without a cache do, the resume tests below check."""
     root = next(iter(crashed.values()))[0].parent
     after_first = set((root / CACHE_AFTER_FIRST).read_text().split())
-    programs = {
-        entry.name
-        for entry in (root / "xla").iterdir()
-        if entry.name.startswith(("jit__iteration", "jit_evaluate"))
+    names = ("jit_iteration", "jit_evaluate", "traced/iteration", "traced/evaluate")
+    entries = {
+        str(entry.relative_to(root / "xla"))
+        for entry in [*(root / "xla").iterdir(), *(root / "xla" / "traced").iterdir()]
+        if str(entry.relative_to(root / "xla")).startswith(names)
     }
-    assert {name.split("-")[0] for name in after_first} >= {"jit__iteration", "jit_evaluate"}
-    assert programs <= after_first, programs - after_first
+    assert {name.split("-")[0] for name in after_first} >= set(names)
+    assert entries <= after_first, entries - after_first
 
 
 @pytest.mark.parametrize(

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
+from hopper_mjx import programs
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.env import EnvParams, HopperEnv, State
 from hopper_mjx.lqr import design_lqr
@@ -59,6 +60,7 @@ class Evaluator:
         self.lqr = design_lqr(env.mj_model)
         self._lengths = make_row_evaluator(env, mesh, self.act, chunk)
         self._traces: dict[tuple[int, int], Any] = {}
+        self._programs: dict[str, Any] = {}
 
     @functools.cached_property
     def _lengths_varying_parameters(self) -> Any:
@@ -96,8 +98,10 @@ class Evaluator:
         c = len(conditions.hold)
         rngs = jnp.tile(jax.random.split(jax.random.PRNGKey(seed), episodes), (c, 1))
         rows = conditions.per_episode(episodes)
-        lengths = self._lengths_varying_parameters if rows.scales_parameters() else self._lengths
-        steps = lengths(self.rows(policy, controller, c * episodes), rngs, rows)
+        vary = rows.scales_parameters()
+        args = (self.rows(policy, controller, c * episodes), rngs, rows)
+        lengths = self._lengths_varying_parameters if vary else self._lengths
+        steps = self._stored("lengths", lengths, (vary,), *args)(*args)
         return np.asarray(steps).reshape(c, episodes) * self.env.dt
 
     def trace(
@@ -121,12 +125,22 @@ class Evaluator:
             )
         if conditions is None:
             conditions = Conditions.nominal(self.env.params.drop_height, episodes, np)
-        steps, records = self._traces[key](
-            self.rows(policy, "policy", episodes),
-            jax.random.split(jax.random.PRNGKey(seed), episodes),
-            conditions,
-        )
+        args = (self.rows(policy, "policy", episodes), jax.random.split(jax.random.PRNGKey(seed), episodes))
+        args += (conditions,)
+        steps, records = self._stored("trace", self._traces[key], key, *args)(*args)
         return np.asarray(steps) * self.env.dt, {k: np.asarray(v) for k, v in records.items()}
+
+    def _stored(self, name: str, function: Any, variant: tuple[Any, ...], *args: Any) -> Any:
+        """`function` (one of this evaluator's jitted programs, `variant` saying which) for `args`'
+        shapes from the program store (`hopper_mjx.programs`), looked up once per process."""
+        description = repr((self.env.params, self.chunk, variant))
+        signature = programs.key(name, description, args)
+        if signature not in self._programs:
+            store = programs.folder()
+            self._programs[signature] = programs.stored(
+                function, name, *args, description=description, mesh=self.mesh, store=store
+            )
+        return self._programs[signature]
 
     def _probe(self, state: State) -> dict[str, jax.Array]:
         """What a trace keeps (as `native.probe`): tilts and yaw (deg), observation, qpos, rest lengths."""
