@@ -5,10 +5,10 @@ lowered program: to find its key, a process must first trace its Python again, w
 iteration of MJX's step takes 6-12 s of a 2-core machine's start. `stored` keeps the lowered program
 itself (`jax.export`: StableHLO) in `traced/` beside that cache, keyed by everything it was traced
 from: this package's source and model file, the versions of the libraries that trace it, JAX's
-settings, the caller's description of what the function computes (its config), and the arguments'
-structure, shapes, types and shardings. A process that finds it reads it in milliseconds, and XLA's
-cache then holds its executable. The first process runs the stored program too, so a warm run
-computes exactly what the cold one did.
+settings, the caller's description of what the function computes (its config), the arguments'
+structure, shapes, types and shardings, and the device mesh. A process that finds it reads it in
+milliseconds, and XLA's cache then holds its executable. The first process runs the stored program
+too, so a warm run computes exactly what the cold one did.
 
 A key that changes only costs a new trace; nothing is ever looked up by less than all of the above.
 `rm -r` the cache folder (README, Training speed) clears both stores.
@@ -20,7 +20,6 @@ import dataclasses
 import functools
 import hashlib
 import importlib.metadata
-import os
 import pickle
 from collections.abc import Callable
 from pathlib import Path
@@ -29,6 +28,7 @@ from typing import Any
 import jax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from hopper_mjx import files
 from hopper_mjx.env import MODEL_PATH
 
 STORE_VERSION = 1
@@ -58,13 +58,14 @@ def _code_fingerprint() -> bytes:
     return digest.digest()
 
 
-def key(name: str, description: str, args: tuple[Any, ...]) -> str:
-    """The store's key for `name` traced for `args` under `description` (see the module docstring)."""
+def key(name: str, description: str, args: tuple[Any, ...], mesh: Mesh) -> str:
+    """The store's key for `name` traced for `args` on `mesh` under `description` (see the module
+    docstring)."""
     leaves, tree = jax.tree.flatten(args)
     digest = hashlib.sha256(_code_fingerprint())
     settings = sorted((k, repr(v)) for k, v in jax.config.values.items())
     shapes = [(jax.numpy.shape(x), str(jax.numpy.result_type(x)), _sharding(x)) for x in leaves]
-    for part in (STORE_VERSION, name, description, tree, settings, shapes, jax.devices()):
+    for part in (STORE_VERSION, name, description, tree, settings, shapes, mesh, jax.devices()):
         digest.update(repr(part).encode() + b"\0")
     return digest.hexdigest()[:32]
 
@@ -85,7 +86,7 @@ def stored(
     are copied to each of its devices, as `jax.jit` places host inputs."""
     if store is None:
         return function
-    path = store / f"{name}-{key(name, description, args)}.bin"
+    path = store / f"{name}-{key(name, description, args, mesh)}.bin"
     if path not in _LOADED:
         _LOADED[path] = _load(function, name, path, args, mesh)
     return _LOADED[path]
@@ -118,7 +119,10 @@ def _load(
         exported = jax.export.deserialize(bytearray(serialized))
     except Exception:  # absent, damaged, or not readable by this code: trace again
         exported, out_tree = _export(function, args, mesh)
-        _write(path, pickle.dumps((out_tree, exported.serialize())))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # Whole or not at all: processes that start side by side may write the same entry.
+        with files.atomic_path(path) as partial:
+            partial.write_bytes(pickle.dumps((out_tree, exported.serialize())))
 
     def program(*leaves: Any) -> Any:
         return exported.call(*leaves)
@@ -143,11 +147,3 @@ def _export(
     placed = [_sharding(x) or NamedSharding(mesh, PartitionSpec()) for x in leaves]
     exported = jax.export.export(jax.jit(flat, in_shardings=placed))(*leaves)
     return exported, out_trees[0]
-
-
-def _write(path: Path, blob: bytes) -> None:
-    """Whole or not at all: processes that start side by side may write the same entry."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f"{path.name}.{os.getpid()}.partial")
-    partial.write_bytes(blob)
-    os.replace(partial, path)

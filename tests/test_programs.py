@@ -84,15 +84,17 @@ def test_without_a_store_the_function_is_used_as_it_is() -> None:
 
 def test_every_change_of_what_a_program_is_traced_from_is_another_key() -> None:
     pair, scale = _args()
-    base = programs.key("f", "description", (pair, scale))
-    assert programs.key("f", "description", _args()) == base, "equal inputs, equal key"
+    mesh = device_mesh()
+    base = programs.key("f", "description", (pair, scale), mesh)
+    assert programs.key("f", "description", _args(), mesh) == base, "equal inputs, equal key"
     changed = [
-        programs.key("g", "description", (pair, scale)),
-        programs.key("f", "another description", (pair, scale)),
-        programs.key("f", "description", (pair, scale[:4])),
-        programs.key("f", "description", (pair, scale.astype(np.int32))),
-        programs.key("f", "description", (dataclasses.replace(pair, left=jnp.arange(8.0)), scale)),
-        programs.key("f", "description", (scale, pair)),
+        programs.key("g", "description", (pair, scale), mesh),
+        programs.key("f", "another description", (pair, scale), mesh),
+        programs.key("f", "description", (pair, scale[:4]), mesh),
+        programs.key("f", "description", (pair, scale.astype(np.int32)), mesh),
+        programs.key("f", "description", (dataclasses.replace(pair, left=jnp.arange(8.0)), scale), mesh),
+        programs.key("f", "description", (scale, pair), mesh),
+        programs.key("f", "description", (pair, scale), device_mesh(1)),
     ]
     assert len({base, *changed}) == 1 + len(changed)
 

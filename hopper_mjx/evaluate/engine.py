@@ -134,7 +134,7 @@ class Evaluator:
         """`function` (one of this evaluator's jitted programs, `variant` saying which) for `args`'
         shapes from the program store (`hopper_mjx.programs`), looked up once per process."""
         description = repr((self.env.params, self.chunk, variant))
-        signature = programs.key(name, description, args)
+        signature = programs.key(name, description, args, self.mesh)
         if signature not in self._programs:
             store = programs.folder()
             self._programs[signature] = programs.stored(
