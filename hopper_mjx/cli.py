@@ -254,10 +254,10 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         if experiment.breaking_column is not None:
             column = experiment.breaking_column
             for ctrl, point in ev.breaking_points(table, column).items():
-                print(
-                    f"  {ctrl}: all reach the horizon up to {column} {point['last_all_success']}, "
-                    f"fewer than half from {point['first_below_half']}"
-                )
+                up, below = point["last_all_success"], point["first_below_half"]
+                reach = f"all reach the horizon up to {column} {up}" if up is not None else "never all"
+                fall = f"fewer than half from {below}" if below is not None else "never fewer than half"
+                print(f"  {ctrl}: {reach}, {fall}")
 
 
 def _cmd_view(args: argparse.Namespace) -> None:
