@@ -58,9 +58,7 @@ def test_a_stored_program_is_read_back_without_tracing_and_computes_the_same(
     expected = jax.device_get(function(*args))
     assert traces == [1]
 
-    first = programs.stored(
-        function, "f", *args, description="description", mesh=device_mesh(), store=tmp_path
-    )
+    first = _stored(function, args, tmp_path)
     assert [p.name.split("-")[0] for p in tmp_path.iterdir()] == ["f"]
 
     @jax.jit
@@ -109,8 +107,6 @@ def test_a_damaged_entry_is_traced_again(
     (entry,) = tmp_path.iterdir()
     entry.write_bytes(damage)
     monkeypatch.setattr(programs, "_LOADED", {})
-    program = programs.stored(
-        function, "f", *args, description="description", mesh=device_mesh(), store=tmp_path
-    )
+    program = _stored(function, args, tmp_path)
     np.testing.assert_array_equal(program(*args)["sum"], function(*args)["sum"])
     assert entry.stat().st_size > len(damage), "the entry is written again"

@@ -60,7 +60,6 @@ class Evaluator:
         self.lqr = design_lqr(env.mj_model)
         self._lengths = make_row_evaluator(env, mesh, self.act, chunk)
         self._traces: dict[tuple[int, int], Any] = {}
-        self._programs: dict[str, Any] = {}
 
     @functools.cached_property
     def _lengths_varying_parameters(self) -> Any:
@@ -125,22 +124,18 @@ class Evaluator:
             )
         if conditions is None:
             conditions = Conditions.nominal(self.env.params.drop_height, episodes, np)
-        args = (self.rows(policy, "policy", episodes), jax.random.split(jax.random.PRNGKey(seed), episodes))
-        args += (conditions,)
+        rngs = jax.random.split(jax.random.PRNGKey(seed), episodes)
+        args = (self.rows(policy, "policy", episodes), rngs, conditions)
         steps, records = self._stored("trace", self._traces[key], key, *args)(*args)
         return np.asarray(steps) * self.env.dt, {k: np.asarray(v) for k, v in records.items()}
 
     def _stored(self, name: str, function: Any, variant: tuple[Any, ...], *args: Any) -> Any:
         """`function` (one of this evaluator's jitted programs, `variant` saying which) for `args`'
-        shapes from the program store (`hopper_mjx.programs`), looked up once per process."""
+        shapes from the program store (`hopper_mjx.programs`, which reads each entry once per
+        process)."""
         description = repr((self.env.params, self.chunk, variant))
-        signature = programs.key(name, description, args, self.mesh)
-        if signature not in self._programs:
-            store = programs.folder()
-            self._programs[signature] = programs.stored(
-                function, name, *args, description=description, mesh=self.mesh, store=store
-            )
-        return self._programs[signature]
+        store = programs.folder()
+        return programs.stored(function, name, *args, description=description, mesh=self.mesh, store=store)
 
     def _probe(self, state: State) -> dict[str, jax.Array]:
         """What a trace keeps (as `native.probe`): tilts and yaw (deg), observation, qpos, rest lengths."""
