@@ -10,6 +10,7 @@ scales, sensor noise and latency.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -27,19 +28,24 @@ Policy = Callable[[jax.Array, State], jax.Array]
 
 
 GROUP_SIZES = (16, 8, 2)
-"""Batch sizes the live episodes are stepped in, largest first (`group_counts`). On this
-CPU a 100-step scan of one vmapped MJX step costs about 70 us per step for 1 or 2 rows, 150 us for 8
-and 270 us for 16 (an overhead per operation plus about 14 us per row), so covering 7 live rows with one
-group of 8 (and a finished row, which `HopperEnv.step` leaves as it is) is cheaper than splitting
-them into groups of 4, 2 and 1 (about 320 us).
-A GPU wants its own ladder, e.g. (1024, 64, 4). Each size is one more compiled copy of the step in
-every jitted rollout."""
+"""Batch sizes the live episodes are stepped in, largest first (`group_plan`). A GPU wants its own
+ladder, e.g. (1024, 64, 4). Each size is one more compiled copy of the step in every jitted rollout."""
+
+GROUP_STEP_US = (130.0, 25.0)
+"""What one control step of a group of r rows costs on this CPU, in microseconds: (per group, per
+row), the fastest of 9 rotations of 100-step scans of one vmapped `HopperEnv.step` on one core, rows
+standing under a trained policy and the rollout solver (what the end of a late iteration steps):
+126 us for 1 row, 174 for 2, 207 for 4, 324 for 8, 511 for 16; the medians were 174, 243, 301,
+448 and 807. XLA's per-operation overhead makes small groups cost almost as much as larger ones.
+`group_plan` covers the live rows at the least cost by this model."""
 
 
 def group_sizes(n: int) -> tuple[int, ...]:
-    """The GROUP_SIZES that step a batch of `n` rows: those not larger than the batch (a batch smaller
-    than every size is one group)."""
-    return tuple(s for s in GROUP_SIZES if s <= n) or (max(n, 1),)
+    """The group sizes that step a batch of `n` rows: the GROUP_SIZES smaller than the batch, led by
+    the batch itself where it is smaller than the largest (an evaluation's 5 rows a device run as
+    one group of 5, not three of 2)."""
+    top = min(max(n, 1), GROUP_SIZES[0])
+    return (top, *(s for s in GROUP_SIZES if s < top))
 
 
 def stepped_rows(n: int) -> int:
@@ -53,16 +59,30 @@ def stepped_batch(n: int, devices: int) -> int:
     return devices * stepped_rows(pad_to(n, devices) // devices)
 
 
-def group_counts(live: int | jax.Array, sizes: tuple[int, ...]) -> list[int | jax.Array]:
-    """How many groups of each of `sizes` (descending) step `live` rows laid out first in the batch:
-    a size takes the rows left over unless one group of the next smaller size holds them, so the groups
-    cover `live` rows and at most one group's worth of finished rows. Works on ints and traced arrays."""
-    counts = []
-    for size, smaller in zip(sizes, (*sizes[1:], 0), strict=True):
-        count = live // size + (live % size > smaller)
-        counts.append(count)
-        live = (live - count * size) * (live > count * size)
-    return counts
+@functools.cache
+def group_plan(n: int) -> tuple[tuple[int, ...], np.ndarray]:
+    """(sizes, counts): for a batch of `n` rows, `counts[live]` is how many groups of each of `sizes`
+    (`group_sizes(n)`) step `live` rows laid out first in the batch. Of the combinations of groups
+    that hold at least `live` rows and at most `stepped_rows(n)`, the cheapest by GROUP_STEP_US (the
+    fewest rows where two cost the same): 10 live rows run as 8 + 2 rather than 16, 7 as one group of
+    8 (and one finished row, which `HopperEnv.step` leaves as it is) rather than 2 + 2 + 2 + 2."""
+    sizes, rows = group_sizes(n), stepped_rows(n)
+    per_group, per_row = GROUP_STEP_US
+    exact: dict[int, tuple[float, tuple[int, ...]]] = {0: (0.0, (0,) * len(sizes))}
+    for total in range(1, rows + 1):  # the cheapest groups holding exactly `total` rows
+        options = [
+            (cost + per_group + per_row * size, tuple(c + (j == i) for j, c in enumerate(counts)))
+            for i, size in enumerate(sizes)
+            if total - size in exact
+            for cost, counts in [exact[total - size]]
+        ]
+        if options:
+            exact[total] = min(options)
+    counts = np.zeros((rows + 1, len(sizes)), np.int32)
+    for live in range(rows + 1):
+        total = min((t for t in exact if t >= live), key=lambda t: (exact[t][0], t))
+        counts[live] = exact[total][1]
+    return sizes, counts
 
 
 @jax.tree_util.register_dataclass
@@ -95,8 +115,8 @@ def _run(
     sum / sum of squares around `stats_centre`, steps computed, probe records or None).
 
     Each pass of a `lax.while_loop` first sorts the rows so the live ones come first (compaction), then
-    steps those, `loop_steps` control steps at a time, in groups of GROUP_SIZES (`group_counts`: 21
-    live rows run as 16 + 8, the last 3 rows of that 8 finished ones), and stops once every row has
+    steps those, `loop_steps` control steps at a time, in groups (`group_plan`: 21 live rows run as
+    16 + 8, the last 3 rows of that 8 finished ones), and stops once every row has
     ended or after `max_loops` passes. A finished row in a group is left as it is by `HopperEnv.step`,
     so it costs time but changes nothing; computed steps count every row stepped. The batch is padded
     with finished rows to a multiple of the largest group. Sums skip done and non-finite states.
@@ -105,7 +125,7 @@ def _run(
     state, and passes after the last live row ended stay zero.
     """
     n = state0.steps.shape[0]
-    sizes, padded = group_sizes(n), stepped_rows(n)
+    (sizes, plan), padded = group_plan(n), stepped_rows(n)
     params, state0 = _pad_rows((params, state0), padded)
     state0 = dataclasses.replace(state0, done=state0.done | (jnp.arange(padded) >= n))
     step = jax.vmap(lambda p, s: env.traced_step(s, policy(p, s)))
@@ -124,7 +144,8 @@ def _run(
 
     def step_live(p, state, acc, live):
         start = jnp.zeros((), jnp.int32)
-        for size, count in zip(sizes, group_counts(live, sizes), strict=True):
+        counts = jnp.asarray(plan)[live]
+        for i, size in enumerate(sizes):
 
             def group(g, carry, size=size, start=start):
                 state, acc = carry
@@ -139,8 +160,8 @@ def _run(
                     stepped,
                 )
 
-            state, acc = jax.lax.fori_loop(0, count, group, (state, acc))
-            start = start + count * size
+            state, acc = jax.lax.fori_loop(0, counts[i], group, (state, acc))
+            start = start + counts[i] * size
         return state, acc, start
 
     def records_at(buf, i, rows, state):

@@ -16,7 +16,7 @@ import pytest
 
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.env import EnvParams, HopperEnv
-from hopper_mjx.rollout import device_mesh, group_counts, group_sizes, simulate
+from hopper_mjx.rollout import GROUP_STEP_US, device_mesh, group_plan, simulate, stepped_rows
 
 ROWS, HORIZON, CHUNK = 9, 600, 50
 
@@ -67,9 +67,35 @@ def test_compaction_keeps_every_episode_and_steps_only_groups_of_live_rows(batch
     # The loop passes each episode was live at: a fall ends one step after the last upright one. Each
     # pass steps its live rows in groups, the last one filled with finished rows.
     chunks = -(-(lengths + (lengths < HORIZON)) // CHUNK)
-    sizes = group_sizes(ROWS)
+    sizes, plan = group_plan(ROWS)
     live = [int((chunks > k).sum()) for k in range(chunks.max())]
-    stepped = [sum(c * s for c, s in zip(group_counts(n, sizes), sizes, strict=True)) for n in live]
+    stepped = [int(plan[n] @ sizes) for n in live]
     assert all(n <= rows < n + sizes[0] for n, rows in zip(live, stepped, strict=True))
     assert sum(stepped) < 2 * chunks.sum()  # finished rows fill groups, they do not double the work
     assert int(out.computed_steps.sum()) == sum(stepped) * CHUNK * env.action_repeat
+
+
+def _covers(sizes: tuple[int, ...], rows: int):
+    """Every combination of group counts holding at most `rows` rows (brute force)."""
+    if not sizes:
+        yield ()
+        return
+    for count in range(rows // sizes[0] + 1):
+        for rest in _covers(sizes[1:], rows - count * sizes[0]):
+            yield (count, *rest)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5, 9, 16, 20, 32, 40])
+def test_group_plan_is_the_cheapest_cover_of_the_live_rows(n):
+    sizes, plan = group_plan(n)
+    rows = stepped_rows(n)
+    assert sizes[0] <= 16 and rows % sizes[0] == 0 and n <= rows < n + sizes[0]
+    per_group, per_row = GROUP_STEP_US
+    covers = [(np.array(c), np.array(c) @ sizes) for c in _covers(sizes, rows)]
+    for live in range(rows + 1):
+        counts = plan[live]
+        held = counts @ sizes
+        assert live <= held <= rows
+        cost = counts.sum() * per_group + held * per_row
+        best = min(c.sum() * per_group + h * per_row for c, h in covers if h >= live)
+        assert cost == pytest.approx(best)
