@@ -73,11 +73,9 @@ class ConfigError(ValueError):
 class ARSConfig:
     """The search (Mania et al. 2018 names: N, b, alpha, nu, and the optimiser that applies the step).
 
-    The defaults (N=32, b=16, step 0.05, noise 0.1) are the robust recipe's; a step and noise this
-    large are affordable once the search is symmetric (`PolicyConfig.symmetric`; the paper's
-    0.02 / 0.03 left plain and symmetric ARS below 1.5 s for thousands of episodes here). paper.json
-    takes N=16, b=8 and step 0.1, which solved the 1 m drop in 640-800 episodes where these took
-    2,560-2,880 (seeds 10-12, README).
+    The defaults are paper.json's: step 0.05 and noise 0.1, affordable once the search is symmetric
+    (`PolicyConfig.symmetric`; the paper's 0.02 / 0.03 left plain and symmetric ARS below 1.5 s for
+    thousands of episodes here).
 
     `directions_per_condition` > 1 splits the directions into groups of that many that share one
     start and one draw of the conditions, and takes the top directions within each group (the same

@@ -229,7 +229,8 @@ def test_the_rollout_solver_settings_reach_the_rollouts_only():
     start = env.reset(jax.random.PRNGKey(0)).data
 
     def landing(model):
-        return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), start, None, 150)[0].qpos
+        # 0.6 s: 150 steps (one step into the contact) gave equal states on some CPUs.
+        return jax.lax.scan(lambda d, _: (mjx.step(model, d), None), start, None, 600)[0].qpos
 
     reference, loose = (np.asarray(jax.jit(landing)(e.model)) for e in (env, ars.env))
     assert 0 < np.abs(reference - loose).max() < 1e-4
@@ -348,7 +349,8 @@ def test_a_run_started_from_a_policy_file_acts_as_that_policy(uninterrupted):
     filed, _ = load_policy(path)
     starting = ars.policy(first)
     np.testing.assert_allclose(starting.weights * 0.03, filed.weights * filed.action_scale, rtol=1e-6)
-    np.testing.assert_array_equal(starting.mean, filed.mean)
+    # The symmetrised mean averages each orbit in float32, which repeated can move a value by an ulp.
+    np.testing.assert_allclose(starting.mean, filed.mean, rtol=1e-6)
     np.testing.assert_allclose(starting.std, filed.std, rtol=1e-6)
     assert float(first.normalizer.count) == load_info(path)["observations"]
 
