@@ -70,12 +70,13 @@ def group_plan(n: int) -> tuple[tuple[int, ...], np.ndarray]:
     per_group, per_row = GROUP_STEP_US
     exact: dict[int, tuple[float, tuple[int, ...]]] = {0: (0.0, (0,) * len(sizes))}
     for total in range(1, rows + 1):  # the cheapest groups holding exactly `total` rows
-        options = [
-            (cost + per_group + per_row * size, tuple(c + (j == i) for j, c in enumerate(counts)))
-            for i, size in enumerate(sizes)
-            if total - size in exact
-            for cost, counts in [exact[total - size]]
-        ]
+        options = []
+        for i, size in enumerate(sizes):
+            if total - size in exact:
+                cost, counts = exact[total - size]
+                grown = list(counts)
+                grown[i] += 1
+                options.append((cost + per_group + per_row * size, tuple(grown)))
         if options:
             exact[total] = min(options)
     counts = np.zeros((rows + 1, len(sizes)), np.int32)
