@@ -21,6 +21,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.env import HopperEnv, State
+from hopper_mjx.pairwise import pairwise_sum
 from hopper_mjx.policy import LinearPolicy
 
 Policy = Callable[[jax.Array, State], jax.Array]
@@ -258,17 +259,6 @@ def _pad_rows(tree, padded: int):
     )
 
 
-def _fixed_order_sum(x: jax.Array) -> jax.Array:
-    """Sum over the leading axis as a fixed pairwise tree of elementwise adds (zero-padded to a power of
-    two): the same bits whatever the batch's sharding, whereas XLA picks a reduction order per program."""
-    size = 1 << max(x.shape[0] - 1, 0).bit_length()
-    x = jnp.concatenate([x, jnp.zeros((size - x.shape[0], *x.shape[1:]), x.dtype)])
-    while x.shape[0] > 1:
-        half = x.shape[0] // 2
-        x = x[:half] + x[half:]
-    return x[0]
-
-
 def simulate(
     mesh: Mesh,
     env: HopperEnv,
@@ -306,7 +296,7 @@ def simulate(
     gathered = jax.lax.with_sharding_constraint(
         (out.obs_count[:n], out.obs_sum[:n], out.obs_sumsq[:n]), NamedSharding(mesh, replicated)
     )
-    count, total, total_sq = (_fixed_order_sum(x) for x in gathered)
+    count, total, total_sq = (pairwise_sum(x) for x in gathered)
     return dataclasses.replace(
         out,
         length_steps=out.length_steps[:n],

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hopper_mjx.env import CABLES, NODE_SITES, HopperEnv
+from hopper_mjx.pairwise import pairwise_sum
 
 
 def _group() -> list[np.ndarray]:
@@ -80,7 +81,7 @@ def equivariant_projection(env: HopperEnv):
     p, q = (jnp.asarray(a, jnp.float32) for a in representations(env))
 
     def project(weights):
-        return jnp.einsum("gba,...bc,gcd->...ad", q, weights, p) / p.shape[0]
+        return pairwise_sum(jnp.einsum("gba,...bc,gcd->g...ad", q, weights, p)) / p.shape[0]
 
     return project
 
@@ -91,6 +92,9 @@ def symmetric_statistics(env: HopperEnv):
     signed, unsigned = jnp.asarray(p, jnp.float32), jnp.asarray(np.abs(p), jnp.float32)
 
     def symmetrize(mean, var):
-        return jnp.einsum("gab,b->a", signed, mean) / len(p), jnp.einsum("gab,b->a", unsigned, var) / len(p)
+        return (
+            pairwise_sum(jnp.einsum("gab,b->ga", signed, mean)) / len(p),
+            pairwise_sum(jnp.einsum("gab,b->ga", unsigned, var)) / len(p),
+        )
 
     return symmetrize

@@ -45,6 +45,20 @@ def test_the_maps_are_a_group_of_orthogonal_observation_maps_and_cable_permutati
             assert len(k) == 1 and np.array_equal(q[k[0]], q[g] @ q[h])
 
 
+def test_symmetrised_statistics_come_back_bit_for_bit_when_already_symmetric(task) -> None:
+    """A policy file's statistics, read back by `start_from`, are symmetrised again: an orbit average
+    summed in float32 in any order could move them by an ulp (it did, 352 values in 50 draws, before
+    the sum went pairwise)."""
+    symmetrize = jax.jit(symmetric_statistics(task))
+    for k in range(20):
+        keys = jax.random.split(jax.random.PRNGKey(k), 2)
+        mean = jax.random.normal(keys[0], (44,)) * 10.0 ** (k % 5 - 2)
+        var = jax.random.uniform(keys[1], (44,), minval=0.1, maxval=2.0)
+        once = symmetrize(mean, var)
+        for again, before in zip(symmetrize(*once), once, strict=True):
+            np.testing.assert_array_equal(np.asarray(again), np.asarray(before))
+
+
 def test_projection_gives_equivariant_weights_and_is_idempotent(task, maps) -> None:
     p, q = maps
     project = equivariant_projection(task)
@@ -53,7 +67,8 @@ def test_projection_gives_equivariant_weights_and_is_idempotent(task, maps) -> N
     assert _equivariance_error(raw[0], p, q) > 0.5  # a random W is far from symmetric
     for w in projected:
         assert _equivariance_error(w, p, q) < 1e-5
-    np.testing.assert_allclose(np.asarray(project(projected)), projected, atol=1e-6)
+    # Bit for bit: a direction or W that is already symmetric comes back unchanged.
+    np.testing.assert_array_equal(np.asarray(project(projected)), projected)
     # An orthogonal projection: what it removes is orthogonal to what it keeps.
     assert abs(float(np.sum((raw - projected) * projected))) < 1e-3 * float(np.sum(projected**2))
 

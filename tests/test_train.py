@@ -349,8 +349,7 @@ def test_a_run_started_from_a_policy_file_acts_as_that_policy(uninterrupted):
     filed, _ = load_policy(path)
     starting = ars.policy(first)
     np.testing.assert_allclose(starting.weights * 0.03, filed.weights * filed.action_scale, rtol=1e-6)
-    # The symmetrised mean averages each orbit in float32, which repeated can move a value by an ulp.
-    np.testing.assert_allclose(starting.mean, filed.mean, rtol=1e-6)
+    np.testing.assert_array_equal(starting.mean, filed.mean)
     np.testing.assert_allclose(starting.std, filed.std, rtol=1e-6)
     assert float(first.normalizer.count) == load_info(path)["observations"]
 
