@@ -87,7 +87,9 @@ def equivariant_projection(env: HopperEnv):
 
 
 def symmetric_statistics(env: HopperEnv):
-    """(mean, var) -> their group averages, so whitening commutes with every symmetry."""
+    """(mean, var) -> their group averages, so whitening commutes with every symmetry. Summed pairwise
+    (`pairwise_sum`): statistics that are already symmetric, such as a policy file's read back by
+    `start_from`, come back bit for bit."""
     p, _ = representations(env)
     signed, unsigned = jnp.asarray(p, jnp.float32), jnp.asarray(np.abs(p), jnp.float32)
 
