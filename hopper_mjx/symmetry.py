@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import itertools
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -76,27 +77,32 @@ def _cable_image(ends: list[tuple[int, int]], cable: int, node_map: list[int]) -
     return next(c for c, pair in enumerate(ends) if set(pair) == image)
 
 
+def _group_average(terms: jax.Array) -> jax.Array:
+    """The mean over the group axis (leading) of one term per symmetry, summed pairwise
+    (`pairwise_sum`): each term is a signed permutation of the input, so for an input that is already
+    symmetric all terms are equal and the average returns it bit for bit (a policy file's statistics,
+    read back by `start_from`, or a projected W)."""
+    return pairwise_sum(terms) / terms.shape[0]
+
+
 def equivariant_projection(env: HopperEnv):
     """W -> (1/8) sum_g Q_g^T W P_g: the nearest W (Frobenius) with W P_g = Q_g W for every g."""
     p, q = (jnp.asarray(a, jnp.float32) for a in representations(env))
 
     def project(weights):
-        return pairwise_sum(jnp.einsum("gba,...bc,gcd->g...ad", q, weights, p)) / p.shape[0]
+        return _group_average(jnp.einsum("gba,...bc,gcd->g...ad", q, weights, p))
 
     return project
 
 
 def symmetric_statistics(env: HopperEnv):
-    """(mean, var) -> their group averages, so whitening commutes with every symmetry. Summed pairwise
-    (`pairwise_sum`): statistics that are already symmetric, such as a policy file's read back by
-    `start_from`, come back bit for bit."""
+    """(mean, var) -> their group averages, so whitening commutes with every symmetry."""
     p, _ = representations(env)
     signed, unsigned = jnp.asarray(p, jnp.float32), jnp.asarray(np.abs(p), jnp.float32)
 
     def symmetrize(mean, var):
-        return (
-            pairwise_sum(jnp.einsum("gab,b->ga", signed, mean)) / len(p),
-            pairwise_sum(jnp.einsum("gab,b->ga", unsigned, var)) / len(p),
-        )
+        mean_terms = jnp.einsum("gab,b->ga", signed, mean)
+        var_terms = jnp.einsum("gab,b->ga", unsigned, var)
+        return _group_average(mean_terms), _group_average(var_terms)
 
     return symmetrize
