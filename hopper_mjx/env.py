@@ -32,6 +32,7 @@ import dataclasses
 import functools
 import io
 import math
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +47,20 @@ with contextlib.redirect_stdout(io.StringIO()):
 
 from hopper_mjx.conditions import MAX_LATENCY_STEPS, Conditions, scaled_fields
 
-MODEL_PATH = Path(__file__).resolve().parent.parent / "assets" / "hopper.xml"
+
+def _model_path() -> Path:
+    """`assets/hopper.xml` of the checkout this module runs from, else the copy a wheel carries.
+
+    A checkout's own file comes first, so a worktree on `PYTHONPATH` loads its own model and not that of
+    the checkout installed in editable mode; a wheel has no `assets/` beside the package and ships the
+    file as `hopper_mjx/assets/hopper.xml` (pyproject.toml)."""
+    checkout = Path(__file__).resolve().parent.parent / "assets" / "hopper.xml"
+    if checkout.exists():
+        return checkout
+    return Path(str(resources.files("hopper_mjx.assets").joinpath("hopper.xml")))
+
+
+MODEL_PATH = _model_path()
 OBSERVATION_FRAMES = ("heading", "world")
 ACTION_MEANINGS = ("target", "change")
 NODE_SITES = ("n0", "n1", "n2", "n3", "n4", "n5")
