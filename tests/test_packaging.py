@@ -12,6 +12,8 @@ import sys
 import zipfile
 from pathlib import Path
 
+import mujoco
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -47,7 +49,7 @@ def test_a_wheel_holds_every_subpackage_and_the_model_it_loads(tmp_path: Path) -
     assert built.returncode == 0, built.stderr
     (wheel,) = tmp_path.glob("hopper_mjx-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    sources = {str(p.relative_to(ROOT)) for p in (ROOT / "hopper_mjx").rglob("*.py")}
+    sources = {name for name in listed if name.startswith("hopper_mjx/") and name.endswith(".py")}
     assert sources <= names, sorted(sources - names)
     assert (ROOT / "assets" / "hopper.xml").read_bytes() == zipfile.ZipFile(wheel).read(
         "hopper_mjx/assets/hopper.xml"
@@ -71,4 +73,4 @@ def test_a_wheel_holds_every_subpackage_and_the_model_it_loads(tmp_path: Path) -
     assert loaded.returncode == 0, loaded.stderr
     path, tendons = loaded.stdout.split()
     assert Path(path) == site / "hopper_mjx" / "assets" / "hopper.xml"
-    assert int(tendons) == 8
+    assert int(tendons) == mujoco.MjModel.from_xml_path(str(ROOT / "assets" / "hopper.xml")).ntendon
