@@ -48,16 +48,15 @@ def test_a_wheel_holds_every_subpackage_and_the_model_it_loads(tmp_path: Path) -
     )
     assert built.returncode == 0, built.stderr
     (wheel,) = tmp_path.glob("hopper_mjx-*.whl")
-    names = set(zipfile.ZipFile(wheel).namelist())
-    sources = {name for name in listed if name.startswith("hopper_mjx/") and name.endswith(".py")}
-    assert sources <= names, sorted(sources - names)
-    assert (ROOT / "assets" / "hopper.xml").read_bytes() == zipfile.ZipFile(wheel).read(
-        "hopper_mjx/assets/hopper.xml"
-    )
+    site = tmp_path / "site"
+    with zipfile.ZipFile(wheel) as archive:
+        names = set(archive.namelist())
+        sources = {name for name in listed if name.startswith("hopper_mjx/") and name.endswith(".py")}
+        assert sources <= names, sorted(sources - names)
+        assert (ROOT / "assets" / "hopper.xml").read_bytes() == archive.read("hopper_mjx/assets/hopper.xml")
+        archive.extractall(site)
 
     # Installed: the package alone on the path, with no checkout beside it.
-    site = tmp_path / "site"
-    zipfile.ZipFile(wheel).extractall(site)
     probe = (
         "import hopper_mjx.env as e, hopper_mjx.evaluate, mujoco;"
         "m = mujoco.MjModel.from_xml_path(str(e.MODEL_PATH));"
