@@ -1,5 +1,20 @@
 """hopper-mjx: the tensegrity hopper of Kurenkov, Hamed and Savin on MuJoCo MJX, trained with ARS."""
 
-from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, EnvParams, HopperEnv, State
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, EnvParams, HopperEnv, State
 
 __all__ = ["ACTION_SIZE", "OBS_SIZE", "EnvParams", "HopperEnv", "State"]
+
+
+def __getattr__(name: str) -> Any:
+    """The environment's names load on first use: importing a submodule that needs no JAX
+    (`python -m hopper_mjx.report`) then does not pay for importing jax and mujoco."""
+    if name in __all__:
+        from hopper_mjx import env
+
+        return getattr(env, name)
+    raise AttributeError(f"module 'hopper_mjx' has no attribute {name!r}")
