@@ -13,17 +13,29 @@ when none reads back, nothing is moved and RunError says why. A write cut off by
 since orbax commits a checkpoint by renaming its finished temporary folder; every other file is
 written atomically (`hopper_mjx.files`), except the metrics file, whose torn last line is ignored.
 
-In a multi-process run every process holds a RunFolder; process 0 alone writes the files, and all
-write the checkpoints together (a shared filesystem is assumed).
+A run folder holds the run's files (RUN_ENTRIES) and nothing else of the run's making; files a user
+put there are never deleted or written over. `check_folder` says what a command may do with a folder
+before anything is computed: start a run (the folder is missing, empty or holds only a run's
+remains), resume one (it holds a run: a config.json that reads as a config), or replace one
+(`--overwrite`: it holds a run and nothing else, and only RUN_ENTRIES are deleted). One process
+writes a run at a time: `RunFolder.writing` holds `run.lock` (hopper_mjx.lock) for as long as it
+writes.
+
+In a multi-process run every process holds a RunFolder; process 0 alone writes the files and holds the
+lock, and all write the checkpoints together (a shared filesystem is assumed).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
+import os
+import re
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -31,7 +43,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from hopper_mjx import config as config_lib
-from hopper_mjx import distributed, files
+from hopper_mjx import distributed, files, lock
 from hopper_mjx.config import TrainConfig, to_dict
 from hopper_mjx.env import HopperTask
 from hopper_mjx.plots import plot_learning_curve
@@ -79,6 +91,94 @@ def read_metrics(path: Path) -> list[Row]:
     return rows
 
 
+LOCK = "run.lock"
+RUN_ENTRIES = frozenset(
+    {
+        "config.json",
+        "metrics.jsonl",
+        "checkpoints",
+        "checkpoints_unreadable",
+        "policy_final.npz",
+        "policy_best.npz",
+        "learning_curve.png",
+        LOCK,
+    }
+)
+"""Every name a run writes in its folder (besides `hopper_mjx.files` temporaries): what `--overwrite`
+deletes, and what may sit in a folder that a run starts in or resumes."""
+
+Mode = Literal["new", "resume", "overwrite"]
+
+
+def listing(names: list[str], most: int = 5) -> str:
+    shown = ", ".join(names[:most])
+    return shown + (f" and {len(names) - most} more" if len(names) > most else "")
+
+
+def foreign_entries(path: Path) -> list[str]:
+    """The names in folder `path` that no run writes (a user's files), sorted."""
+    return sorted(
+        e.name + ("/" if e.is_dir() else "")
+        for e in path.iterdir()
+        if e.name not in RUN_ENTRIES and not files.is_temporary(e.name)
+    )
+
+
+def run_config_problem(path: Path) -> str | None:
+    """None if folder `path` holds a run (a config.json that reads as a config), else why not."""
+    config = path / "config.json"
+    if not config.is_file():
+        return "no config.json"
+    try:
+        config_lib.load(config)
+    except config_lib.ConfigError as err:
+        return f"its config.json is not a hopper-mjx config ({err})"
+    return None
+
+
+def check_folder(path: str | Path, mode: Mode) -> None:
+    """RunError (lock.LockedError if another process writes it), in one line naming what is in the
+    way, unless a run may `mode` in folder `path`:
+    "new" needs a missing or empty folder, "resume" a folder that holds a run, "overwrite" one that
+    holds a run and nothing else, or a missing or empty folder. A lock left by a dead run and
+    temporaries of an interrupted write count as empty."""
+    path = Path(path)
+    if not path.exists():
+        if mode == "resume":
+            raise RunError(f"--resume: {path} does not exist, so there is no run to resume")
+        return
+    if not path.is_dir():
+        raise RunError(f"{path} is a file, not a folder")
+    lock.check_free(path / LOCK)
+    problem = run_config_problem(path)
+    if mode == "resume":
+        if problem is not None:
+            raise RunError(f"--resume: {path} holds no run to resume ({problem})")
+        return
+    if problem is None:
+        if mode == "new":
+            raise RunError(
+                f"{path} already holds a run; pass --resume to continue it or --overwrite to replace it"
+            )
+        foreign = foreign_entries(path)
+        if foreign:
+            raise RunError(
+                f"--overwrite: {path} holds files that are not the run's ({listing(foreign)}); nothing "
+                "was deleted: move them, or train into another folder"
+            )
+        return
+    entries = sorted(
+        e.name + ("/" if e.is_dir() else "")
+        for e in path.iterdir()
+        if e.name != LOCK and not files.is_temporary(e.name)
+    )
+    if entries:
+        raise RunError(
+            f"{path} is not empty and holds no run ({problem}; it holds {listing(entries)}); nothing was "
+            "written or deleted: train into a new or empty folder"
+        )
+
+
 def _unused(path: Path) -> Path:
     """`path`, or `path.1`, `path.2`, ... : the first that does not exist yet."""
     candidate, n = path, 0
@@ -100,6 +200,32 @@ class RunFolder:
         self._manager: ocp.CheckpointManager | None = None
         self._metrics: IO[str] | None = None
 
+    # --- the folder ---------------------------------------------------------------------------------
+
+    @contextlib.contextmanager
+    def writing(self) -> Iterator[None]:
+        """Hold the folder's lock for the block (process 0; creating the folder), so that no second
+        process writes this run meanwhile: lock.LockedError names the holder otherwise."""
+        if not self.primary:
+            yield
+            return
+        self.path.mkdir(parents=True, exist_ok=True)
+        with lock.hold(self.path / LOCK):
+            yield
+
+    def clear(self) -> None:
+        """Delete the run's own files (RUN_ENTRIES but the lock, and temporaries) and nothing else;
+        call inside `writing` after `check_folder(..., "overwrite")`."""
+        if not self.primary or not self.path.exists():
+            return
+        for entry in self.path.iterdir():
+            if entry.name == LOCK or not (entry.name in RUN_ENTRIES or files.is_temporary(entry.name)):
+                continue
+            if entry.is_dir() and not entry.is_symlink():
+                shutil.rmtree(entry)
+            else:
+                entry.unlink()
+
     # --- config -------------------------------------------------------------------------------------
 
     def saved_config(self) -> TrainConfig:
@@ -109,8 +235,10 @@ class RunFolder:
             raise RunError(f"{self.config_path}: unreadable ({err})") from None
 
     def start(self, cfg: TrainConfig, resume: bool) -> None:
-        """Check that a resumed run was started with `cfg`'s experiment, then (re)write config.json."""
-        if resume and self.config_path.exists() and not config_lib.same_experiment(self.saved_config(), cfg):
+        """Check the folder (`check_folder`) and that a resumed run was started with `cfg`'s
+        experiment, then (re)write config.json."""
+        check_folder(self.path, "resume" if resume else "new")
+        if resume and not config_lib.same_experiment(self.saved_config(), cfg):
             raise RunError(
                 f"{self.config_path}: the run was started with another config; resume it with that one"
             )
@@ -130,9 +258,17 @@ class RunFolder:
             self._metrics = self.metrics_path.open("a")
 
     def append(self, row: Row) -> None:
+        """Add a row to metrics.jsonl. If the disk refuses it, the file is closed (what reached it is
+        kept; a torn last line is ignored on resume) and OSError names it."""
         if self._metrics is not None:
-            self._metrics.write(json.dumps(row) + "\n")
-            self._metrics.flush()
+            try:
+                self._metrics.write(json.dumps(row) + "\n")
+                self._metrics.flush()
+            except OSError as err:
+                with contextlib.suppress(OSError):
+                    self._metrics.close()
+                self._metrics = None
+                raise OSError(err.errno, err.strerror, str(self.metrics_path)) from err
 
     # --- checkpoints --------------------------------------------------------------------------------
 
@@ -154,8 +290,16 @@ class RunFolder:
     def save_checkpoint(self, step: int, tree: Any) -> None:
         """Write checkpoint `step` unless it is already the newest one."""
         assert self._manager is not None, "open_checkpoints first"
-        if self._manager.latest_step() != step:
+        if self._manager.latest_step() == step:
+            return
+        try:
             self._manager.save(step, args=ocp.args.StandardSave(tree))
+        except ValueError as err:  # tensorstore reports the OS's refusal as a ValueError
+            code = re.search(r"os_error_code='?([0-9]+)", str(err))
+            if code is None:
+                raise
+            errno = int(code.group(1))
+            raise OSError(errno, os.strerror(errno), str(self.path / "checkpoints" / str(step))) from err
 
     def close(self) -> None:
         """Finish pending checkpoint writes and close the metrics file."""

@@ -193,6 +193,36 @@ def in_shard(runs: list[Any], shard: tuple[int, int]) -> list[tuple[int, Any]]:
     return [(i, run) for i, run in enumerate(runs) if i % count == index]
 
 
+SWEEP_FILES = frozenset({"summary.csv", "summary.md", "learning_curves.png", "sweep.json"})
+"""What a sweep writes in its folder besides its runs' folders (`write_summary`)."""
+
+
+def check_sweep_folder(out: Path) -> None:
+    """RunError unless `out` is missing, empty, or holds only a sweep's files and run folders (each
+    one holding a run, or empty): a sweep never writes among a user's files. Checked before any run
+    starts, so nothing is written when it fails."""
+    from hopper_mjx.run_folder import RunError, listing, run_config_problem
+
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise RunError(f"sweep --out: {out} is a file, not a folder")
+    foreign = sorted(
+        e.name + ("/" if e.is_dir() else "")
+        for e in out.iterdir()
+        if not (
+            e.name in SWEEP_FILES
+            or files.is_temporary(e.name)
+            or (e.is_dir() and (run_config_problem(e) is None or not any(e.iterdir())))
+        )
+    )
+    if foreign:
+        raise RunError(
+            f"sweep --out: {out} holds files or folders that are not this sweep's ({listing(foreign)}); "
+            "nothing was written: sweep into a new or empty folder"
+        )
+
+
 def run_sweep(
     path: str | Path,
     out_dir: str | Path,
@@ -206,6 +236,7 @@ def run_sweep(
 
     runs, solved_success = plan(path)
     out = Path(out_dir)
+    check_sweep_folder(out)
     out.mkdir(parents=True, exist_ok=True)
     for i, (name, _, cfg) in in_shard(runs, shard):
         run_dir = out / name

@@ -23,6 +23,7 @@ import numpy as np
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import from_dict
 from hopper_mjx.env import HopperEnv
+from hopper_mjx.files import Outputs
 from hopper_mjx.native import EpisodeSpec, NativeEvaluator, NativePolicy, run_episodes
 from hopper_mjx.policy import load_policy
 from hopper_mjx.render import render_frames, save_mp4
@@ -78,10 +79,11 @@ def watch(
     fps: float = 50.0,
     size: tuple[int, int] = (640, 480),
     launch: Callable[..., Any] | None = None,
-) -> float:
-    """Run one episode of the policy file; returns how long it stood (s). `seconds` shortens the
-    task's horizon; `record` writes the episode to that MP4 at `fps` frames per simulated second
-    instead of opening the viewer (`launch`: `mujoco.viewer.launch_passive` unless given)."""
+) -> tuple[float, Path | None]:
+    """Run one episode of the policy file; returns how long it stood (s) and the video written.
+    `seconds` shortens the task's horizon; `record` writes the episode to that MP4 (or beside it, if
+    a file hopper-mjx did not write has that name: `hopper_mjx.files.Outputs`) at `fps` frames per
+    simulated second instead of opening the viewer (`launch`: `mujoco.viewer.launch_passive` unless given)."""
     policy, raw = load_policy(policy_path)
     params = from_dict(raw).env
     env = HopperEnv(params)
@@ -96,8 +98,11 @@ def watch(
         recorder = Recorder(max(1, round(1.0 / (fps * control_s))))
         ((steps, _),) = run_episodes(env, NativePolicy.of(policy), [spec], params.horizon_steps, recorder)
         frames = render_frames(env.mj_model, recorder.qpos, recorder.act, width=size[0], height=size[1])
-        save_mp4(record, frames, fps=1.0 / (recorder.every * control_s))
-        return steps * env.dt
+        record = Path(record)
+        video = Outputs(record.parent).write(
+            record.name, lambda tmp: save_mp4(tmp, frames, fps=1.0 / (recorder.every * control_s))
+        )
+        return steps * env.dt, video
     if launch is None:
         import mujoco.viewer
 
@@ -107,4 +112,4 @@ def watch(
         ((steps, _),) = run_episodes(env, NativePolicy.of(policy), [spec], params.horizon_steps, view)
     finally:
         view.close()
-    return steps * env.dt
+    return steps * env.dt, None

@@ -229,6 +229,42 @@ def test_cli_evaluate(outputs, tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert "no such policy file" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("state", ["missing", "empty", "foreign", "run"])
+def test_evaluate_into_folders_that_hold_a_users_files(
+    outputs, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], state: str
+) -> None:
+    """The user's files in --out, one of them named like an output (heights.png), stay byte-identical:
+    the figure goes beside it and a warning names both; a rerun replaces only its own outputs. A run
+    folder as --out is written into as any other folder (the run's files are not evaluate's names)."""
+    heights = ev.Experiment(functools.partial(ev.heights_experiment, heights=HEIGHTS), EPISODES)
+    monkeypatch.setitem(ev.EXPERIMENTS, "heights", heights)
+    path = tmp_path / "policy.npz"
+    save_policy(path, _policy(), to_dict(dataclasses.replace(TrainConfig(), env=PARAMS)), {})
+    out = tmp_path / "out"
+    mine = {"heights.png": b"my figure", "notes/plan.txt": b"plan"}
+    if state != "missing":
+        out.mkdir()
+    if state == "foreign":
+        for name, content in mine.items():
+            (out / name).parent.mkdir(exist_ok=True)
+            (out / name).write_bytes(content)
+    if state == "run":
+        (out / "config.json").write_text(json.dumps(to_dict(TrainConfig())))
+    args = ["evaluate", "--policy", str(path), "--out", str(out), "--horizon-steps", str(HORIZON)]
+    for _ in range(2):
+        assert cli.main([*args, "--experiment", "heights", "--controllers", "policy"]) == 0
+        err = capsys.readouterr().err
+        assert "Traceback" not in err
+        figure = "heights.1.png" if state == "foreign" else "heights.png"
+        assert PIL.Image.open(out / figure).format == "PNG"
+        assert (f"{out / 'heights.png'} was not written by hopper-mjx" in err) == (state == "foreign")
+    if state == "foreign":
+        assert {name: (out / name).read_bytes() for name in mine} == mine
+        assert not (out / "heights.2.png").exists()
+    if state == "run":
+        assert json.loads((out / "config.json").read_text()) == to_dict(TrainConfig())
+
+
 def test_cli_evaluate_runs_only_the_named_controllers(
     outputs, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -8,8 +8,10 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -26,7 +28,7 @@ from hopper_mjx.config import to_dict
 from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, HopperEnv
 from hopper_mjx.policy import LinearPolicy, PolicyFileError, load_info, load_policy, save_policy
 from hopper_mjx.rollout import device_mesh
-from hopper_mjx.run_folder import RunFolder, read_metrics
+from hopper_mjx.run_folder import LOCK, RunFolder, read_metrics
 from hopper_mjx.train import TrainingInterrupted, TrainState, build, start, train
 
 RUNNER = Path(__file__).with_name("fault_runner.py")
@@ -60,13 +62,16 @@ def _same_run(run: Path, rows: list[dict], reference: tuple[Path, list[dict]]) -
 
 
 CACHE_AFTER_FIRST = "cache_after_first.txt"
+SECOND_WRITER = "second_writer"
 
 
 @pytest.fixture(scope="module")
-def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, int, str]]:
+def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple]:
     """Each CRASHES moment hit in its own `hopper-mjx train` process of TINY: name -> (run folder, exit
     code, stderr). They share the compilation cache root/xla: the first process runs alone and fills
-    it (its entries are listed in root/CACHE_AFTER_FIRST), then the others run side by side from it."""
+    it (its entries are listed in root/CACHE_AFTER_FIRST), then the others run side by side from it.
+    While the first compiles, a second `train` on its folder is started: SECOND_WRITER -> (the folder,
+    its exit code, its stderr, the first's pid)."""
     root = tmp_path_factory.mktemp("crashes")
     config = _config_file(root)
 
@@ -87,7 +92,31 @@ def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Path, i
         _, err = proc.communicate(timeout=900)
         results[name] = (root / name, proc.returncode, err)
 
-    finish(first, launch(first))
+    holder = launch(first)
+    lock = root / first / LOCK
+    deadline = time.monotonic() + 600
+    while (
+        holder.poll() is None and time.monotonic() < deadline and not (lock.exists() and lock.stat().st_size)
+    ):
+        time.sleep(0.2)
+    second = subprocess.run(  # a second `train` on the same folder while the first compiles
+        [
+            sys.executable,
+            "-m",
+            "hopper_mjx.cli",
+            "train",
+            "--config",
+            str(config),
+            "--out",
+            str(root / first),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, cli.CACHE_ENV: str(root / "xla")},
+    )
+    results[SECOND_WRITER] = (root / first, second.returncode, second.stderr, holder.pid)
+    finish(first, holder)
     xla = root / "xla"
     entries = [*xla.iterdir(), *(xla / "traced").iterdir()]
     (root / CACHE_AFTER_FIRST).write_text("\n".join(sorted(str(e.relative_to(xla)) for e in entries)))
@@ -135,13 +164,29 @@ def test_cache_folder_follows_the_environment(monkeypatch, environ, expected) ->
 
 def test_sigkill_during_an_iteration_resumes_from_the_last_checkpoint(crashed, uninterrupted) -> None:
     """SIGKILL while iteration 3 computes: rows 1-2 and checkpoint 2 survive. A torn last row (a kill in
-    the middle of writing it) is dropped on resume, and the resumed run equals the uninterrupted one."""
+    the middle of writing it) is dropped on resume, and the resumed run equals the uninterrupted one.
+    The killed process's lock, left behind with its pid, does not block the resume, which takes it over
+    and releases it at the end."""
     run, code, err = crashed["kill_in_iteration"]
     assert code == -signal.SIGKILL, err[-3000:]
     assert _metric_lines(run) == [1, 2] and checkpoint_steps(run) == [2]
+    holder_pid = crashed[SECOND_WRITER][3]
+    assert json.loads((run / LOCK).read_text())["pid"] == holder_pid
     with (run / "metrics.jsonl").open("a") as f:
         f.write('{"iteration": 3, "episo')
     _same_run(run, train(TINY, run, resume=True), uninterrupted)
+    assert not (run / LOCK).exists()
+
+
+def test_a_second_train_on_the_same_folder_exits_2_naming_the_first(crashed) -> None:
+    """Two `train` processes on one --out: the second, started while the first holds the folder (it
+    was compiling), exits 2 in one line naming the first's pid and host, and writes nothing there
+    (the first's run continued to its kill at iteration 3, as the test above checks)."""
+    run, code, err, holder_pid = crashed[SECOND_WRITER]
+    assert code == 2, err[-3000:]
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hopper-mjx: "), err
+    assert f"{run} is being written by pid {holder_pid} on {socket.gethostname()}" in lines[0]
 
 
 def test_sigkill_during_a_checkpoint_write_resumes_from_the_one_before(crashed, uninterrupted) -> None:

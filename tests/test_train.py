@@ -243,7 +243,7 @@ def test_overwrite_says_what_it_deletes_and_starts_over(uninterrupted, tmp_path,
     (run / "metrics.jsonl").write_text("")
     cfg = _write(tmp_path / "c.json", to_dict(TINY))
     assert cli.main(["train", "--config", cfg, "--out", str(run), "--overwrite"]) == 0
-    assert f"--overwrite: deleting the run in {run}" in capsys.readouterr().err
+    assert f"--overwrite: deleting the run's files in {run}" in capsys.readouterr().err
     assert learning_columns(read_metrics(run / "metrics.jsonl")) == learning_columns(uninterrupted[1])
 
 

@@ -43,6 +43,19 @@ def test_record_writes_the_episode_as_an_mp4(tmp_path, capsys) -> None:
     assert sum(1 for _ in video) == 11  # the start and every 20 ms of 0.2 s
 
 
+def test_record_beside_a_users_file_of_the_same_name(tmp_path, capsys) -> None:
+    """A video named like a file the user made goes beside it, and the command says where."""
+    path = tmp_path / "episode.mp4"
+    path.write_bytes(b"my own video")
+    assert cli.main(["view", "--policy", str(SHIPPED), "--seconds", "0.02", "--record", str(path)]) == 0
+    captured = capsys.readouterr()
+    beside = tmp_path / "episode.1.mp4"
+    assert f"video in {beside}" in captured.out
+    assert f"{path} was not written by hopper-mjx; left as it is, wrote {beside}" in captured.err
+    assert path.read_bytes() == b"my own video"
+    assert next(imageio_ffmpeg.read_frames(str(beside)))["fps"] == 50
+
+
 @pytest.mark.parametrize("open_for", [1000, 10])
 def test_the_viewer_follows_the_episode_until_it_ends_or_is_closed(open_for: int) -> None:
     """Synced after every 1 ms control step on the episode's own MjData, in real time; closing the
@@ -53,7 +66,7 @@ def test_the_viewer_follows_the_episode_until_it_ends_or_is_closed(open_for: int
         viewers.append(FakeViewer(model, data, open_for))
         return viewers[0]
 
-    stood = watch(SHIPPED, seconds=0.05, launch=launch)
+    stood, _ = watch(SHIPPED, seconds=0.05, launch=launch)
     (viewer,) = viewers
     steps = min(open_for, 51)
     assert viewer.syncs == steps and viewer.closed

@@ -20,7 +20,6 @@ runs on either engine (`hopper_mjx.evaluate.engine`).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -40,8 +39,10 @@ from hopper_mjx.evaluate.reporting import (
     reached,
     write_csv,
     write_gif,
+    write_json,
     write_outputs,
 )
+from hopper_mjx.files import Outputs
 from hopper_mjx.native import NativeEvaluator
 from hopper_mjx.policy import LinearPolicy
 from hopper_mjx.render import render_frames, save_mp4
@@ -129,10 +130,14 @@ def _report(
     """A sweep's `name`.csv / .json (`extra` added to its meta) and `name`.png, with the conditions
     at `x` on the figure, or evenly spaced and labelled `ticks`; returns the CSV's rows."""
     meta = {**_meta(evaluator, name, episodes, seed), **(extra or {})}
-    table = write_outputs(out, name, column, list(values), results, meta)
+    outputs = Outputs(out)
+    table = write_outputs(outputs, name, column, list(values), results, meta)
     where = np.arange(len(values)) if x is None else np.asarray(x, float)
     title = f"{what} ({episodes} seeded episodes each)"
-    plot_sweep(out / f"{name}.png", where, results, evaluator.horizon_s, xlabel, title, ticks=ticks)
+    outputs.write(
+        f"{name}.png",
+        lambda tmp: plot_sweep(tmp, where, results, evaluator.horizon_s, xlabel, title, ticks=ticks),
+    )
     return table
 
 
@@ -361,8 +366,11 @@ def long_experiment(
     lengths, records = evaluator.trace(policy, episodes, seed, every, count)
     t = np.arange(count + 1) * every * env.action_repeat * env.dt
     alive = t[None, :] <= lengths[:, None] + 1e-9
-    out.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out / "long_trace.npz", t_s=t, lengths_s=lengths, alive=alive, **records)
+    outputs = Outputs(out)
+    outputs.write(
+        "long_trace.npz",
+        lambda tmp: np.savez_compressed(tmp, t_s=t, lengths_s=lengths, alive=alive, **records),
+    )
     record_bytes = sum(v.nbytes for v in records.values())
 
     last = t >= t[-1] - min(60.0, t[-1] / 2)  # the final minute (or half) of the horizon
@@ -384,7 +392,7 @@ def long_experiment(
                 "final_rest_lengths_m": " ".join(f"{x:.5f}" for x in obs[alive[e]][-1, :8]),
             }
         )
-    write_csv(out / "long.csv", table)
+    outputs.write("long.csv", lambda tmp: write_csv(tmp, table))
     meta = {
         **_meta(evaluator, "long", episodes, seed),
         "record_every_s": float(t[1] - t[0]),
@@ -392,8 +400,8 @@ def long_experiment(
         "recorded_bytes": record_bytes,
         "episodes_table": table,
     }
-    (out / "long.json").write_text(json.dumps(meta, indent=1) + "\n")
-    plot_long(out / "long.png", t, records, alive, evaluator)
+    write_json(outputs, "long.json", meta)
+    outputs.write("long.png", lambda tmp: plot_long(tmp, t, records, alive, evaluator))
     return table
 
 
@@ -440,7 +448,7 @@ def frames_experiment(
     gaps = _foot_gaps(env.mj_model, qpos)
     images = render_frames(env.mj_model, qpos, act, width=width, height=height)
 
-    out.mkdir(parents=True, exist_ok=True)
+    outputs = Outputs(out)
     picks = strip_indices(t, gaps, float(lengths[0]))
     window = count * every * env.action_repeat * env.dt
     if reached(lengths[0], evaluator.horizon_s):
@@ -450,9 +458,11 @@ def frames_experiment(
     else:
         fate = f"upright for the {window:g} s shown"
     title = f"the policy, dropped from {env.params.drop_height:g} m (seed {seed}): {fate}"
-    plot_strip(out / "frames.png", [images[i] for i in picks], t[picks], gaps[picks], title)
-    write_gif(out / "frames.gif", images, t)
-    save_mp4(out / "frames.mp4", images, fps=GIF_FPS)
+    outputs.write(
+        "frames.png", lambda tmp: plot_strip(tmp, [images[i] for i in picks], t[picks], gaps[picks], title)
+    )
+    outputs.write("frames.gif", lambda tmp: write_gif(tmp, images, t))
+    outputs.write("frames.mp4", lambda tmp: save_mp4(tmp, images, fps=GIF_FPS))
 
     tilts = ("leg_tilt_deg", "frame_tilt_deg")
     table = [
@@ -460,7 +470,7 @@ def frames_experiment(
         | {k: float(records[k][0][i]) for k in tilts}
         for i in picks
     ]
-    write_csv(out / "frames.csv", table)
+    outputs.write("frames.csv", lambda tmp: write_csv(tmp, table))
     return table
 
 

@@ -1,4 +1,5 @@
-"""What the experiments write: summaries of episode lengths, CSV and JSON files, figures, the GIF."""
+"""What the experiments write: summaries of episode lengths, CSV and JSON files, figures, the GIF.
+Everything goes through `hopper_mjx.files.Outputs`: atomically, and never over a file of the user's."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import matplotlib
 import numpy as np
 
 from hopper_mjx.evaluate.engine import AnyEvaluator
+from hopper_mjx.files import Outputs
 
 matplotlib.use("Agg")
 import matplotlib.animation
@@ -65,19 +67,22 @@ def write_csv(path: Path, table: list[dict[str, Any]]) -> None:
         writer.writerows(table)
 
 
+def write_json(out: Outputs, name: str, value: Any) -> Path:
+    return out.write_text(name, json.dumps(value, indent=1) + "\n")
+
+
 def write_outputs(
-    out: Path, name: str, column: str, values: Sequence[float], results: dict[str, np.ndarray], meta: dict
+    out: Outputs, name: str, column: str, values: Sequence[float], results: dict[str, np.ndarray], meta: dict
 ) -> list[dict[str, Any]]:
     """`name`.csv (one row per controller and condition) and `name`.json (meta and every episode)."""
-    out.mkdir(parents=True, exist_ok=True)
     table = [
         {"controller": ctrl, column: value, **summarise(lengths[i], meta["horizon_s"])}
         for ctrl, lengths in results.items()
         for i, value in enumerate(values)
     ]
-    write_csv(out / f"{name}.csv", table)
+    out.write(f"{name}.csv", lambda tmp: write_csv(tmp, table))
     raw = {**meta, column: list(values), "lengths_s": {k: v.tolist() for k, v in results.items()}}
-    (out / f"{name}.json").write_text(json.dumps(raw, indent=1) + "\n")
+    write_json(out, f"{name}.json", raw)
     return table
 
 
