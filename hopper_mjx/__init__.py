@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, EnvParams, HopperEnv, State
 
 __all__ = ["ACTION_SIZE", "OBS_SIZE", "EnvParams", "HopperEnv", "State"]
+
+try:
+    __version__ = importlib.metadata.version("hopper-mjx")
+except importlib.metadata.PackageNotFoundError:  # the sources on sys.path, not installed
+    __version__ = "unknown"
+"""The installed version (pyproject.toml's), which `hopper-mjx --version` prints and every policy
+file, evaluation and results file records."""
 
 
 def __getattr__(name: str) -> Any:

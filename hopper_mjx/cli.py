@@ -1,7 +1,9 @@
 """`hopper-mjx` command line: train from a JSON config, redraw a learning curve, evaluate a policy.
 
-Exit codes: 0 success, 2 bad input (config, arguments, output folder, unreadable checkpoints), 130
-stopped by Ctrl-C or SIGTERM after a checkpoint, 1 anything unexpected.
+Exit codes: 0 success, 2 bad input (config, arguments, an output folder that holds a user's files or is
+being written by another process, unreadable checkpoints), 130 stopped by Ctrl-C or SIGTERM after a
+checkpoint, 1 a file the disk refused to write or read (the line names it and the OS's reason), or
+anything unexpected.
 The config is validated, and the output folder checked, before JAX initialises or anything is written;
 `--dry-run` stops there.
 """
@@ -16,9 +18,11 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
+from hopper_mjx import __version__, distributed, files
 from hopper_mjx import config as config_lib
-from hopper_mjx import distributed
+from hopper_mjx.lock import LockedError
 from hopper_mjx.run_folder import RunError
 from hopper_mjx.train import TrainingInterrupted
 
@@ -98,39 +102,51 @@ def _check_device_count(num_devices: int | str) -> None:
         )
 
 
+def say(line: str) -> None:
+    """One status line of a command on stderr, flushed (a log file shows it at once)."""
+    print(f"hopper-mjx: {line}", file=sys.stderr, flush=True)
+
+
 class Progress:
-    """A one-line progress bar on a terminal; plain lines at each evaluation otherwise (logs, CI).
+    """A one-line progress bar on a terminal, redrawn every iteration; elsewhere (logs, CI) a plain
+    line after the first iteration, then at the first iteration end PLAIN_EVERY_S after the line
+    before, and at the last iteration.
 
     It shows the time elapsed rather than an estimate of the time left: iterations grow from about a
     second to tens of seconds as episodes lengthen, and `stop_when_solved` may end the run long before
     its iteration budget, so no extrapolation from the iterations so far would be honest."""
+
+    PLAIN_EVERY_S = 10.0
 
     def __init__(self, stream=sys.stderr):
         self.stream = stream
         self.tty = stream.isatty()
         self.longest = 0.0
         self.t0 = time.perf_counter()
+        self.last_line: float | None = None
+        self.evaluation = ""
         self.open_line = False
 
     def __call__(self, row: dict, cfg: config_lib.TrainConfig) -> None:
         self.longest = max(self.longest, row["training/max_length_s"])
         it, total = row["iteration"], cfg.iterations
+        if "eval/mean_length_s" in row:
+            self.evaluation = (
+                f" | eval (it {it}) {row['eval/mean_length_s']:.2f}s, {row['eval/success']:.0%} stand"
+            )
+        now = time.perf_counter()
         bar = "#" * int(20 * it / total)
-        evaluation = (
-            f" | eval {row['eval/mean_length_s']:.2f}s {row['eval/success']:.0%}"
-            if "eval/mean_length_s" in row
-            else ""
-        )
         text = (
             f"[{bar:<20}] it {it}/{total} | episodes {row['episodes']} | rollouts mean "
-            f"{row['training/mean_length_s']:.2f}s, longest so far {self.longest:.2f}s{evaluation} | "
-            f"{row['machine/steps_per_s'] / 1e3:.0f}k steps/s | {time.perf_counter() - self.t0:.0f}s"
+            f"{row['training/mean_length_s']:.2f}s, longest so far {self.longest:.2f}s{self.evaluation} | "
+            f"{row['machine/steps_per_s'] / 1e3:.0f}k steps/s | {now - self.t0:.0f}s"
         )
         if self.tty:
             self.stream.write("\r" + text + "\033[K")
             self.open_line = True
-        elif "eval/mean_length_s" in row or it == total:
+        elif self.last_line is None or now - self.last_line >= self.PLAIN_EVERY_S or it == total:
             self.stream.write(text + "\n")
+            self.last_line = now
         self.stream.flush()
 
     def finish(self) -> None:
@@ -142,14 +158,12 @@ class Progress:
 
 
 def _cmd_train(args: argparse.Namespace) -> None:
+    from hopper_mjx.run_folder import RunFolder, check_folder
+
     cfg = config_lib.load(args.config)
     out = Path(args.out)
-    if (out / "config.json").exists() and not (args.resume or args.overwrite):
-        raise UsageError(
-            f"{out} already holds a run; pass --resume to continue it or --overwrite to replace it"
-        )
-    if args.resume and not (out / "config.json").exists():
-        raise UsageError(f"--resume: {out} holds no run to resume")
+    mode = "resume" if args.resume else "overwrite" if args.overwrite else "new"
+    check_folder(out, mode)
     if not (args.dry_run and cfg.runtime.distributed):  # a dry run does not wait for the other processes
         _start_jax(cfg)
         _check_device_count(cfg.runtime.num_devices)
@@ -162,20 +176,21 @@ def _cmd_train(args: argparse.Namespace) -> None:
         print(config_lib.to_json(cfg), end="")
         return
 
-    if args.overwrite and out.exists() and distributed.is_primary():
-        import shutil
-
-        print(f"hopper-mjx: --overwrite: deleting the run in {out}", file=sys.stderr)
-        shutil.rmtree(out)
-    distributed.barrier("old run removed")
     from hopper_mjx.train import train
 
-    progress = Progress() if distributed.is_primary() else None
-    try:
-        rows = train(cfg, out, resume=args.resume, progress=progress)
-    finally:
-        if progress is not None:
-            progress.finish()
+    folder = RunFolder(out)
+    with folder.writing():
+        if args.overwrite and distributed.is_primary():
+            check_folder(out, mode)  # again, now that no other process can write it
+            say(f"--overwrite: deleting the run's files in {out}")
+            folder.clear()
+        distributed.barrier("old run removed")
+        progress = Progress() if distributed.is_primary() else None
+        try:
+            rows = train(cfg, out, resume=args.resume, progress=progress, status=say if progress else None)
+        finally:
+            if progress is not None:
+                progress.finish()
     if not distributed.is_primary():
         return
     last = rows[-1]
@@ -200,8 +215,14 @@ def _cmd_plot(args: argparse.Namespace) -> None:
         horizon_s = cfg.env.horizon_s()
         runs.append(rows)
         labels.append(Path(run).name)
-    out = Path(args.out or Path(args.runs[0]) / "learning_curve.png")
-    plot_learning_curve(runs, out, horizon_s, labels=labels)
+    if args.out is None:  # the run's own figure
+        out = Path(args.runs[0]) / "learning_curve.png"
+        files.write_with(out, lambda tmp: plot_learning_curve(runs, tmp, horizon_s, labels=labels))
+    else:
+        named = Path(args.out)
+        out = files.Outputs(named.parent).write(
+            named.name, lambda tmp: plot_learning_curve(runs, tmp, horizon_s, labels=labels)
+        )
     print(f"wrote {out}")
 
 
@@ -212,6 +233,19 @@ def _print_table(rows: list[dict]) -> None:
     widths = [max(len(h), *(len(c[i]) for c in cells)) for i, h in enumerate(header)]
     for line in (header, *cells):
         print("  ".join(c.rjust(w) for c, w in zip(line, widths, strict=True)))
+
+
+COLD_EVALUATOR = "about 30-60 s on a 2-core CPU"
+"""How long the first compile of an evaluation batch takes (measured: the 2-core machine of the docs'
+timings, empty cache); each experiment's batch size compiles once and is kept in the cache."""
+
+
+def _evaluation_message(name: str, engine: str, evaluator: Any) -> str:
+    if engine == "native":
+        return f"{name} on native MuJoCo (float64, {evaluator.workers} process(es)); nothing to compile"
+    cache = compilation_cache_dir()
+    kept = f"kept in {cache}, seconds the next time" if cache else "the compilation cache is off"
+    return f"{name} on MJX: compiling its batch of episodes, {COLD_EVALUATOR} the first time ({kept})"
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> None:
@@ -243,6 +277,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         experiment = ev.EXPERIMENTS[name]
         horizon = args.horizon_steps or experiment.horizon_steps or env_params.horizon_steps
         evaluator = ev.build_evaluator(dataclasses.replace(env_params, horizon_steps=horizon), args.engine)
+        say(_evaluation_message(name, args.engine, evaluator))
         t0 = time.perf_counter()
         controllers = args.controllers if experiment.takes_controllers else None
         table = ev.run_experiment(name, evaluator, policy, out, args.episodes, args.seed, controllers)
@@ -269,15 +304,16 @@ def _cmd_view(args: argparse.Namespace) -> None:
     if args.hold < 1:
         raise UsageError(f"--hold: must be at least 1, got {args.hold}")
     try:
-        stood = watch(args.policy, args.seed, args.seconds, args.hold, args.record)
+        stood, video = watch(args.policy, args.seed, args.seconds, args.hold, args.record)
     except PolicyFileError as err:
         raise UsageError(str(err)) from None
-    where = f"; video in {args.record}" if args.record else ""
+    where = f"; video in {video}" if video else ""
     decides = f"deciding every {args.hold} control steps"
     print(f"the policy stood {stood:.2f} s (seed {args.seed}, {decides}){where}")
 
 
 def _cmd_export(args: argparse.Namespace) -> None:
+
     run = Path(args.run)
     if not (run / "config.json").exists():
         raise UsageError(f"{run}: holds no run (no config.json)")
@@ -290,10 +326,11 @@ def _cmd_export(args: argparse.Namespace) -> None:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> None:
-    from hopper_mjx.sweep import in_shard, parse_shard, plan, run_sweep
+    from hopper_mjx.sweep import check_sweep_folder, in_shard, parse_shard, plan, run_sweep
 
     runs, _ = plan(args.sweep)
     index, count = parse_shard(args.shard)
+    check_sweep_folder(Path(args.out))
     if args.dry_run:
         for _, (name, _, _) in in_shard(runs, (index, count)):
             print(Path(args.out) / name)
@@ -308,7 +345,7 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     def train_with_progress(cfg, out, resume=False):
         progress = Progress()
         try:
-            return train(cfg, out, resume=resume, progress=progress)
+            return train(cfg, out, resume=resume, progress=progress, status=say)
         finally:
             progress.finish()
 
@@ -317,17 +354,30 @@ def _cmd_sweep(args: argparse.Namespace) -> None:
     print(f"{shard}: {len(table)} of {len(runs)} runs finished; summary in {Path(args.out) / 'summary.md'}")
 
 
+def _cmd_report(args: argparse.Namespace) -> None:
+    from hopper_mjx import report
+
+    code = report.main([*(["--check"] if args.check else []), *(["--root", args.root] if args.root else [])])
+    if code:
+        raise SystemExit(code)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from hopper_mjx import evaluate as ev
 
     parser = argparse.ArgumentParser(prog="hopper-mjx", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"hopper-mjx {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("train", help="train a linear policy with ARS")
     p.add_argument("--config", required=True, help="JSON config file (see experiments/configs)")
     p.add_argument("--out", required=True, help="run folder for metrics, checkpoints and policies")
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--resume", action="store_true", help="continue the run in --out")
-    mode.add_argument("--overwrite", action="store_true", help="delete the run in --out and start over")
+    mode.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="delete the run's own files in --out and start over (a folder holding other files is refused)",
+    )
     p.add_argument("--dry-run", action="store_true", help="check the config and --out, print the config")
     p.set_defaults(func=_cmd_train)
     p = sub.add_parser("plot", help="redraw the learning curve of one or more runs")
@@ -387,6 +437,10 @@ def build_parser() -> argparse.ArgumentParser:
         "heights); `--controllers policy` skips the baselines",
     )
     p.set_defaults(func=_cmd_evaluate)
+    p = sub.add_parser("report", help="render the docs' results tables from docs/results/")
+    p.add_argument("--check", action="store_true", help="write nothing; exit 1 naming the pages that differ")
+    p.add_argument("--root", help="the checkout whose pages to render (default: the installed one)")
+    p.set_defaults(func=_cmd_report)
     return parser
 
 
@@ -425,9 +479,13 @@ def main(argv: list[str] | None = None) -> int:
     except config_lib.ConfigError as err:
         print(f"hopper-mjx: config error: {err}", file=sys.stderr)
         return 2
-    except (UsageError, RunError) as err:
+    except (UsageError, RunError, LockedError) as err:
         print(f"hopper-mjx: {err}", file=sys.stderr)
         return 2
+    except OSError as err:  # the disk refused a write (full, read-only, no permission): say which file
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"hopper-mjx: {where}{err.strerror or err}", file=sys.stderr)
+        return 1
     except TrainingInterrupted as err:
         print(f"hopper-mjx: {err}; continue with: {_resume_hint(args)}", file=sys.stderr)
         return 130

@@ -3,9 +3,10 @@
 The file holds W, the whitening mean and std, the action scale, the run's config and the task's
 interface (`HopperTask.interface`: observation order and axes, action meaning and limits, control
 rate) as JSON: enough to act without orbax, without the training code or in another simulator, and to
-know what task the policy was trained on. Its `info` says where in its run it was taken (iteration,
-episodes, and `observations`: how many states the whitening statistics were computed from, which a
-run that starts from the file needs to keep updating them at the right pace).
+know what task the policy was trained on; and `hopper_mjx_version`, the version that wrote it. Its
+`info` says where in its run it was taken (iteration, episodes, and `observations`: how many states
+the whitening statistics were computed from, which a run that starts from the file needs to keep
+updating them at the right pace).
 
 Format 1 files predate `env.observation_frame` and `env.action_meaning`; their configs are read with
 the behaviour of that time ("world", "change").
@@ -23,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from hopper_mjx import files
+from hopper_mjx import __version__, files
 from hopper_mjx.env import ACTION_SIZE, OBS_SIZE
 
 FORMAT_VERSION = 2
@@ -72,6 +73,7 @@ def save_policy(
             config=np.array(json.dumps(config)),
             info=np.array(json.dumps(info)),
             interface=np.array(json.dumps(interface or {})),
+            hopper_mjx_version=np.array(__version__),
         )
 
 

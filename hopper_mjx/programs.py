@@ -75,6 +75,11 @@ def _sharding(x: Any) -> NamedSharding | None:
     return sharding if isinstance(sharding, NamedSharding) else None
 
 
+def entry(name: str, *args: Any, description: str, mesh: Mesh, store: Path) -> Path:
+    """The file in `store` that holds (or will hold) `stored`'s program for these arguments."""
+    return store / f"{name}-{key(name, description, args, mesh)}.bin"
+
+
 def stored(
     function: Callable[..., Any], name: str, *args: Any, description: str, mesh: Mesh, store: Path | None
 ) -> Callable[..., Any]:
@@ -86,7 +91,7 @@ def stored(
     are copied to each of its devices, as `jax.jit` places host inputs."""
     if store is None:
         return function
-    path = store / f"{name}-{key(name, description, args, mesh)}.bin"
+    path = entry(name, *args, description=description, mesh=mesh, store=store)
     if path not in _LOADED:
         _LOADED[path] = _load(function, name, path, args, mesh)
     return _LOADED[path]

@@ -40,6 +40,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from hopper_mjx import files
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path("docs/results")
 PAGES = ("README.md", "docs/*.md", "experiments/README.md")
@@ -240,7 +242,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.check:
             print(f"{name}: tables differ from {RESULTS}/ (run `hopper-mjx report`)")
         else:
-            page.write_text(text)
+            files.write_text(page, text)
             print(f"{name}: tables rewritten")
     return 1 if args.check and stale else 0
 

@@ -174,10 +174,12 @@ def iterate(
     evaluate: Callable[..., jax.Array],
     train_state: TrainState,
     solved_evals: int = 0,
+    status: Callable[[str], None] | None = None,
 ) -> Iterator[Step]:
     """The ARS iterations from `train_state` to the end of the run, one Step each; touches no file.
     `solved_evals` continues a count of consecutive solved evaluations (a resumed run's). Each
-    evaluation draws its episodes' conditions from the config's ranges, as training does."""
+    evaluation draws its episodes' conditions from the config's ranges, as training does. `status`
+    hears, in a line each, what is compiled before it is, and when the first iteration starts."""
     draw_conditions = jax.jit(
         lambda key: cfg.conditions.sample(key, cfg.evaluation.episodes, cfg.env.drop_height, env.dt)
     )
@@ -192,6 +194,9 @@ def iterate(
 
     store, description = programs.folder(), program_description(cfg)
     stored = functools.partial(programs.stored, description=description, mesh=ars.mesh, store=store)
+    if status is not None:
+        status(_compile_message(cfg, ars, store, description, train_state.state))
+    t0 = time.perf_counter()
     iteration = stored(ars.iteration, "iteration", train_state.state)
     lowered = iteration.lower(train_state.state)
     evaluation = _compile_in_background(
@@ -199,6 +204,8 @@ def iterate(
         *evaluation_inputs(train_state.state, first),
     )
     lowered.compile()  # jax.jit keeps it for the loop's first call
+    if status is not None:
+        status(f"the ARS iteration is ready ({time.perf_counter() - t0:.0f} s); iteration {first + 1} runs")
     for it in range(first, cfg.iterations):
         t0 = time.perf_counter()
         state, m = iteration(train_state.state)
@@ -234,6 +241,29 @@ def iterate(
         yield Step(row, train_state, new_best, last)
         if last:
             return
+
+
+COLD_COMPILE = "about 1-2 minutes on a 2-core CPU"
+"""How long the first compile of an ARS iteration and its evaluation takes, measured (quick.json and
+paper.json, empty cache, the 2-core machine the docs' timings come from)."""
+
+
+def _compile_message(
+    cfg: TrainConfig, ars: ARS, store: Path | None, description: str, state: ARSState
+) -> str:
+    what = (
+        f"the ARS iteration ({2 * cfg.ars.num_directions} rollouts of up to {cfg.env.horizon_s():g} s on "
+        f"{ars.mesh.size} device(s)) and its evaluation ({cfg.evaluation.episodes} episodes)"
+    )
+    if store is None:
+        return f"compiling {what}: {COLD_COMPILE}; the compilation cache is off (HOPPER_MJX_CACHE=off)"
+    entry = programs.entry("iteration", state, description=description, mesh=ars.mesh, store=store)
+    if entry.exists():
+        return f"reading {what} from the compilation cache in {store.parent} (seconds)"
+    return (
+        f"compiling {what}: {COLD_COMPILE} the first time; kept in {store.parent}, so the next run of "
+        "this config starts in seconds"
+    )
 
 
 def _compile_in_background(
@@ -285,11 +315,12 @@ def export_run(out_dir: str | Path) -> int:
     except config_lib.ConfigError as err:
         raise RunError(f"{run.path}: not a run folder ({err})") from None
     env, ars, _ = build(cfg)
-    restored = run.restore(start(ars, cfg.seed))
-    if restored is None:
-        raise RunError(f"{run.path / 'checkpoints'}: no checkpoint to export")
-    step, restored_state = restored
-    _export(run, cfg, env, ars, restored_state, finished=False)
+    with run.writing():
+        restored = run.restore(start(ars, cfg.seed))
+        if restored is None:
+            raise RunError(f"{run.path / 'checkpoints'}: no checkpoint to export")
+        step, restored_state = restored
+        _export(run, cfg, env, ars, restored_state, finished=False)
     return step
 
 
@@ -298,42 +329,46 @@ def train(
     out_dir: str | Path,
     resume: bool = False,
     progress: Callable[[Row, TrainConfig], None] | None = None,
+    status: Callable[[str], None] | None = None,
 ) -> list[Row]:
-    """Train (or continue) the run in `out_dir`; returns all metric rows of the run."""
+    """Train (or continue) the run in `out_dir`, holding its lock; returns all metric rows of the run.
+    A folder that holds a user's files, or a run when `resume` is False, is refused (RunError).
+    `progress` gets every metrics row, `status` the lines `iterate` says before its first iteration."""
     env, ars, evaluate = build(cfg)
     now = start(ars, cfg.seed, read_start(cfg, env))
     run = RunFolder(out_dir)  # every process runs the loop; process 0 alone writes files
-    run.start(cfg, resume)
-    rows: list[Row] = []
-    restored = run.restore(now) if resume else None
-    if restored is not None:
-        step, tree = restored
-        now = dataclasses.replace(tree, state=ars.replicate(tree.state))
-        rows = [r for r in read_metrics(run.metrics_path) if r["iteration"] <= step]
-    run.open_metrics(rows)
-    run.open_checkpoints()
-    start_wall = time.perf_counter() - (rows[-1][MACHINE + "wall_s"] if rows else 0.0)
-    try:
-        with _stop_requests() as stop:
-            for step in iterate(cfg, env, ars, evaluate, now, solved_in_a_row(rows)):
-                now, it = step.train_state, step.row["iteration"]
-                step.row[MACHINE + "wall_s"] = time.perf_counter() - start_wall
-                run.append(step.row)
-                rows.append(step.row)
-                if step.new_best:
-                    run.save_best(cfg, env, now.best, float(now.best_score), taken_at(now.state))
-                if it % cfg.runtime.checkpoint_every == 0 or step.last:
-                    run.save_checkpoint(it, now)
-                if progress is not None:
-                    progress(step.row, cfg)
-                if not step.last and distributed.any_process(bool(stop)):
-                    run.save_checkpoint(it, now)
-                    _export(run, cfg, env, ars, now, finished=False)
-                    raise TrainingInterrupted(it, stop[0] if stop else None)
-    finally:
-        run.close()
-    _export(run, cfg, env, ars, now, finished=True)
-    run.plot(rows, cfg.env.horizon_s())
+    with run.writing():
+        run.start(cfg, resume)
+        rows: list[Row] = []
+        restored = run.restore(now) if resume else None
+        if restored is not None:
+            step, tree = restored
+            now = dataclasses.replace(tree, state=ars.replicate(tree.state))
+            rows = [r for r in read_metrics(run.metrics_path) if r["iteration"] <= step]
+        run.open_metrics(rows)
+        run.open_checkpoints()
+        start_wall = time.perf_counter() - (rows[-1][MACHINE + "wall_s"] if rows else 0.0)
+        try:
+            with _stop_requests() as stop:
+                for step in iterate(cfg, env, ars, evaluate, now, solved_in_a_row(rows), status):
+                    now, it = step.train_state, step.row["iteration"]
+                    step.row[MACHINE + "wall_s"] = time.perf_counter() - start_wall
+                    run.append(step.row)
+                    rows.append(step.row)
+                    if step.new_best:
+                        run.save_best(cfg, env, now.best, float(now.best_score), taken_at(now.state))
+                    if it % cfg.runtime.checkpoint_every == 0 or step.last:
+                        run.save_checkpoint(it, now)
+                    if progress is not None:
+                        progress(step.row, cfg)
+                    if not step.last and distributed.any_process(bool(stop)):
+                        run.save_checkpoint(it, now)
+                        _export(run, cfg, env, ars, now, finished=False)
+                        raise TrainingInterrupted(it, stop[0] if stop else None)
+        finally:
+            run.close()
+        _export(run, cfg, env, ars, now, finished=True)
+        run.plot(rows, cfg.env.horizon_s())
     if stop:  # arrived during the last iteration: the run is complete, but the caller must stop too
         raise TrainingInterrupted(int(now.state.iteration), stop[0])
     return rows
