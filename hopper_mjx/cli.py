@@ -175,6 +175,11 @@ def _cmd_train(args: argparse.Namespace) -> None:
     if args.dry_run:
         print(config_lib.to_json(cfg), end="")
         return
+    doing = {"new": "a new run", "resume": "resuming", "overwrite": "replacing the run"}[mode]
+    say(
+        f"training {args.config} into {out} ({doing}): {cfg.iterations} iterations of "
+        f"{2 * cfg.ars.num_directions} rollouts, an evaluation every {cfg.evaluation.every} iterations"
+    )
 
     from hopper_mjx.train import train
 

@@ -13,7 +13,8 @@ measurement is recorded once, in its file, with the command, commit, date and ma
 A results file is JSON:
 
     {"title": "...",
-     "provenance": {"command": "...", "commit": "...", "date": "...", "machine": "..."},
+     "provenance": {"command": "...", "commit": "...", "date": "...", "machine": "...",
+                    "version": "the hopper-mjx version that measured it"},
      "columns": ["condition", "mjx", ...],
      "decimals": {"column": 2},          (optional: fixed decimals for that column's floats)
      "rows": [["1000 Hz", [100, 100], ...], ...]}
@@ -45,7 +46,7 @@ from hopper_mjx import files
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path("docs/results")
 PAGES = ("README.md", "docs/*.md", "experiments/README.md")
-PROVENANCE_KEYS = ("command", "commit", "date", "machine")
+PROVENANCE_KEYS = ("command", "commit", "date", "machine", "version")
 OPENER = re.compile(r"^<!-- report: (?P<name>[^\n]*?) -->$", re.MULTILINE)
 CLOSER = "<!-- /report -->"
 # A block's body never holds another opening marker, so an unclosed block cannot swallow the next one.
@@ -157,7 +158,8 @@ def caption(provenance: dict[str, str], data_link: str) -> str:
     commit = provenance["commit"]
     if COMMIT.fullmatch(commit):
         commit = f"commit {commit}"
-    return f"Source: `{provenance['command']}` · {commit} · {provenance['date']} · [data]({data_link})"
+    parts = [f"`{provenance['command']}`", commit, f"hopper-mjx {provenance['version']}", provenance["date"]]
+    return "Source: " + " · ".join(parts) + f" · [data]({data_link})"
 
 
 def render_table(data: dict[str, Any], root: Path) -> list[str]:

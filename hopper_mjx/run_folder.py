@@ -136,12 +136,13 @@ def run_config_problem(path: Path) -> str | None:
     return None
 
 
-def check_folder(path: str | Path, mode: Mode) -> None:
+def check_folder(path: str | Path, mode: Mode, lock_is_ours: bool = False) -> None:
     """RunError (lock.LockedError if another process writes it), in one line naming what is in the
     way, unless a run may `mode` in folder `path`:
     "new" needs a missing or empty folder, "resume" a folder that holds a run, "overwrite" one that
     holds a run and nothing else, or a missing or empty folder. A lock left by a dead run and
-    temporaries of an interrupted write count as empty."""
+    temporaries of an interrupted write count as empty. `lock_is_ours`: a process of a multi-process
+    run, whose process 0 holds the lock."""
     path = Path(path)
     if not path.exists():
         if mode == "resume":
@@ -149,7 +150,8 @@ def check_folder(path: str | Path, mode: Mode) -> None:
         return
     if not path.is_dir():
         raise RunError(f"{path} is a file, not a folder")
-    lock.check_free(path / LOCK)
+    if not lock_is_ours:
+        lock.check_free(path / LOCK)
     problem = run_config_problem(path)
     if mode == "resume":
         if problem is not None:
@@ -237,7 +239,7 @@ class RunFolder:
     def start(self, cfg: TrainConfig, resume: bool) -> None:
         """Check the folder (`check_folder`) and that a resumed run was started with `cfg`'s
         experiment, then (re)write config.json."""
-        check_folder(self.path, "resume" if resume else "new")
+        check_folder(self.path, "resume" if resume else "new", lock_is_ours=not self.primary)
         if resume and not config_lib.same_experiment(self.saved_config(), cfg):
             raise RunError(
                 f"{self.config_path}: the run was started with another config; resume it with that one"

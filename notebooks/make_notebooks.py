@@ -1,15 +1,19 @@
-"""Writes the notebooks from the cells below, without outputs, so they are reviewed (and linted) as code.
+"""Writes the notebooks from the cells below, without outputs, so they are reviewed (and linted) as code;
+with --execute, also runs each one top to bottom with its full settings and writes the executed copy,
+figures included, to docs/notebooks/ (what a reader sees on the web without running anything).
 
-    python notebooks/make_notebooks.py
+    python notebooks/make_notebooks.py [--execute]
 
 Each notebook has one cell starting `# SMALL`: the test suite swaps it for smaller settings.
 """
 
+import sys
 from pathlib import Path
 
 import nbformat
 
 HERE = Path(__file__).resolve().parent
+PUBLISHED = HERE.parent / "docs" / "notebooks"
 
 SETUP = """\
 import os
@@ -310,11 +314,32 @@ def write(name: str, cells: list[tuple[str, str]]) -> None:
         nbformat.v4.new_markdown_cell(src) if kind == "md" else nbformat.v4.new_code_cell(src.rstrip("\n"))
         for kind, src in cells
     ]
+    for i, cell in enumerate(nb.cells):
+        cell.id = (
+            f"cell-{i}"  # the same ids every time, so a regenerated notebook diffs only where it changed
+        )
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nbformat.write(nb, HERE / name)
 
 
+def publish(name: str) -> None:
+    """Run notebook `name` as written (full settings) from notebooks/, and keep the executed copy."""
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(HERE / name, as_version=4)
+    NotebookClient(
+        nb, timeout=3600, kernel_name="python3", resources={"metadata": {"path": str(HERE)}}
+    ).execute()
+    PUBLISHED.mkdir(parents=True, exist_ok=True)
+    nbformat.write(nb, PUBLISHED / name)
+    print(f"wrote {PUBLISHED / name}")
+
+
+NOTEBOOKS = {"01_model.ipynb": MODEL, "02_train_and_evaluate.ipynb": TRAIN, "03_robustness.ipynb": ROBUST}
+
 if __name__ == "__main__":
-    write("01_model.ipynb", MODEL)
-    write("02_train_and_evaluate.ipynb", TRAIN)
-    write("03_robustness.ipynb", ROBUST)
+    for name, cells in NOTEBOOKS.items():
+        write(name, cells)
+    if "--execute" in sys.argv[1:]:
+        for name in NOTEBOOKS:
+            publish(name)

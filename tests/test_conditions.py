@@ -320,6 +320,7 @@ def test_vary_probability_leaves_that_share_of_each_condition_at_the_task_and_ke
         np.testing.assert_array_equal(getattr(some, name), getattr(full, name))
 
 
+@pytest.mark.slow  # two engines, five conditions, their own compile: about 50 s on 2 cores
 def test_both_engines_agree_under_changed_conditions() -> None:
     """The LQR on MJX and on native MuJoCo under a push, heavier links, weaker cables, slower motors
     and an end step before the landing (each its own condition): the same episode lengths to within a

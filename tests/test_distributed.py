@@ -1,5 +1,6 @@
 """One ARS run, four device layouts: 1 device, 2 local devices, 3 local devices (4 rollouts padded to 6)
-and 2 processes joined by `jax.distributed` on localhost with one CPU device each. The seed fixes W."""
+and 2 processes joined by `jax.distributed` on localhost with one CPU device each. The seed fixes W.
+Slow checks (`pytest -m slow`)."""
 
 from __future__ import annotations
 
@@ -20,6 +21,9 @@ from hopper_mjx.config import TrainConfig, to_dict
 from hopper_mjx.policy import load_policy
 from hopper_mjx.run_folder import read_metrics
 from hopper_mjx.train import train
+
+# Four layouts, two of them real processes that each compile the run: about 5 minutes on 2 cores.
+pytestmark = pytest.mark.slow
 
 FAULT_RUNNER = str(Path(__file__).with_name("fault_runner.py"))
 

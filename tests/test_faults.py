@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -23,6 +24,7 @@ import pytest
 from conftest import EDGE_ROWS, TINY, Run, checkpoint_steps, learning_columns
 
 from hopper_mjx import cli
+from hopper_mjx import train as train_module
 from hopper_mjx.ars import ARS
 from hopper_mjx.config import to_dict
 from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, HopperEnv
@@ -63,6 +65,7 @@ def _same_run(run: Path, rows: list[dict], reference: tuple[Path, list[dict]]) -
 
 CACHE_AFTER_FIRST = "cache_after_first.txt"
 SECOND_WRITER = "second_writer"
+COLD_LINES = "cold_lines"
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +74,8 @@ def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple]:
     code, stderr). They share the compilation cache root/xla: the first process runs alone and fills
     it (its entries are listed in root/CACHE_AFTER_FIRST), then the others run side by side from it.
     While the first compiles, a second `train` on its folder is started: SECOND_WRITER -> (the folder,
-    its exit code, its stderr, the first's pid)."""
+    its exit code, its stderr, the first's pid). COLD_LINES: the first's stderr lines, each with the
+    seconds since it was launched."""
     root = tmp_path_factory.mktemp("crashes")
     config = _config_file(root)
 
@@ -93,6 +97,12 @@ def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple]:
         results[name] = (root / name, proc.returncode, err)
 
     holder = launch(first)
+    start = time.monotonic()
+    timed: list[tuple[float, str]] = []  # the first process's stderr lines, with seconds since launch
+    reader = threading.Thread(
+        target=lambda: timed.extend((time.monotonic() - start, line) for line in holder.stderr), daemon=True
+    )
+    reader.start()
     lock = root / first / LOCK
     deadline = time.monotonic() + 600
     while (
@@ -116,7 +126,10 @@ def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple]:
         env={**os.environ, cli.CACHE_ENV: str(root / "xla")},
     )
     results[SECOND_WRITER] = (root / first, second.returncode, second.stderr, holder.pid)
-    finish(first, holder)
+    holder.wait(timeout=900)
+    reader.join(timeout=60)
+    results[first] = (root / first, holder.returncode, "".join(line for _, line in timed))
+    results[COLD_LINES] = timed
     xla = root / "xla"
     entries = [*xla.iterdir(), *(xla / "traced").iterdir()]
     (root / CACHE_AFTER_FIRST).write_text("\n".join(sorted(str(e.relative_to(xla)) for e in entries)))
@@ -176,6 +189,33 @@ def test_sigkill_during_an_iteration_resumes_from_the_last_checkpoint(crashed, u
         f.write('{"iteration": 3, "episo')
     _same_run(run, train(TINY, run, resume=True), uninterrupted)
     assert not (run / LOCK).exists()
+
+
+def test_a_cold_train_says_what_it_compiles_and_reports_progress_in_time(crashed) -> None:
+    """The first `train` of a config with an empty cache: its first line within 5 s of launch, then,
+    before compiling, what it compiles, that it is not cached yet, where it will be kept and how long
+    that takes; a progress line within 10 s of the end of iteration 1 (and of every later line:
+    iterations of TINY are short). A second run of the config says it reads the cache instead."""
+    lines = [(t, text) for t, text in crashed[COLD_LINES] if text.startswith(("hopper-mjx", "["))]
+    run = crashed["kill_in_iteration"][0]
+    texts = [text.rstrip("\n") for _, text in lines]
+    assert lines[0][0] <= 5.0, lines[:3]
+    assert texts[0] == (
+        f"hopper-mjx: training {run.parent / 'tiny.json'} into {run} (a new run): 4 iterations of 4 "
+        "rollouts, an evaluation every 2 iterations"
+    )
+    assert texts[1].startswith(
+        "hopper-mjx: compiling the ARS iteration (4 rollouts of up to 1 s on 1 device(s))"
+    )
+    assert f"{train_module.COLD_COMPILE} the first time; kept in {run.parent / 'xla'}" in texts[1]
+    assert texts[2].startswith("hopper-mjx: the ARS iteration is ready (")
+    first = next(i for i, text in enumerate(texts) if " it 1/4 " in text)
+    assert first == 3, texts
+    iteration_s = read_metrics(run / "metrics.jsonl")[0]["machine/iteration_s"]
+    assert lines[first][0] - lines[2][0] <= iteration_s + 10.0
+    warm = crashed["ctrl_c_in_iteration"][2]
+    assert "reading the ARS iteration (4 rollouts of up to 1 s on 1 device(s)) and its evaluation" in warm
+    assert "from the compilation cache in" in warm
 
 
 def test_a_second_train_on_the_same_folder_exits_2_naming_the_first(crashed) -> None:
@@ -338,8 +378,9 @@ def test_damaged_newest_checkpoint_falls_back_to_the_one_before(
 def test_no_readable_checkpoint_is_an_error_naming_the_folder(
     uninterrupted, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """Every checkpoint damaged: `--resume` exits 2 with one line naming the checkpoint folder and each
-    step's problem, and moves nothing, so trying again fails the same way rather than starting over."""
+    """Every checkpoint damaged: `--resume` exits 2 with one line (after the line saying which run it
+    resumes) naming the checkpoint folder and each step's problem, and moves nothing, so trying again
+    fails the same way rather than starting over."""
     run = tmp_path / "run"
     shutil.copytree(uninterrupted[0], run)
     for step in (2, 4):
@@ -347,7 +388,8 @@ def test_no_readable_checkpoint_is_an_error_naming_the_folder(
     config = str(_config_file(tmp_path))
     for _ in range(2):
         assert cli.main(["train", "--config", config, "--out", str(run), "--resume"]) == 2
-        err = capsys.readouterr().err
+        started, err = capsys.readouterr().err.split("\n", 1)
+        assert started.startswith(f"hopper-mjx: training {config} into {run} (resuming)")
         assert err.startswith(f"hopper-mjx: {run / 'checkpoints'}: no readable checkpoint (step 4: ")
         assert "; step 2: " in err and err.count("\n") == 1, err
         assert checkpoint_steps(run) == [2, 4] and not (run / "checkpoints_unreadable").exists()

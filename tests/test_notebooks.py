@@ -1,4 +1,5 @@
-"""The notebooks run top to bottom with small settings, so they never rot."""
+"""The notebooks run top to bottom with small settings, so they never rot (the two that train and
+evaluate are slow checks)."""
 
 from pathlib import Path
 
@@ -14,7 +15,14 @@ SMALL = {
 }
 
 
-@pytest.mark.parametrize("name", sorted(SMALL))
+LONG = {"02_train_and_evaluate.ipynb", "03_robustness.ipynb"}
+"""Notebooks that train or evaluate even at their small settings (1.5-3 minutes each on 2 cores):
+slow checks (`pytest -m slow`)."""
+
+
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in LONG else n for n in sorted(SMALL)]
+)
 def test_notebook_executes(name):
     """Every cell runs without error; the SMALL cell is swapped for test-sized settings."""
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)

@@ -2,8 +2,10 @@
 
 import dataclasses
 import json
+import re
 import shutil
 import threading
+import tomllib
 from pathlib import Path
 
 import jax
@@ -12,6 +14,7 @@ import pytest
 from conftest import TINY, learning_columns
 from mujoco import mjx
 
+import hopper_mjx
 from hopper_mjx import cli
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import MOVED_KEYS, TrainConfig, from_dict, to_dict
@@ -401,3 +404,19 @@ def test_a_start_file_that_does_not_fit_exits_2_naming_start_from(
     err = capsys.readouterr().err
     assert "config error: start_from:" in err and message in err and err.count("\n") == 1, err
     assert (run / "metrics.jsonl").read_text() == (uninterrupted[0] / "metrics.jsonl").read_text()
+
+
+def test_the_version_is_pyprojects_and_every_policy_file_records_it(uninterrupted, capsys) -> None:
+    """`hopper-mjx --version` prints pyproject.toml's version; a run's policy files record it, and every
+    shipped one records the version that trained it."""
+    root = Path(__file__).resolve().parent.parent
+    version = tomllib.loads((root / "pyproject.toml").read_text())["project"]["version"]
+    assert hopper_mjx.__version__ == version
+    with pytest.raises(SystemExit):
+        cli.main(["--version"])
+    assert capsys.readouterr().out == f"hopper-mjx {version}\n"
+    with np.load(uninterrupted[0] / "policy_final.npz") as fields:
+        assert str(fields["hopper_mjx_version"]) == version
+    for path in sorted((root / "policies").glob("*.npz")):
+        with np.load(path) as fields:
+            assert re.fullmatch(r"[0-9]+\.[0-9]+\.[0-9]+", str(fields["hopper_mjx_version"])), path

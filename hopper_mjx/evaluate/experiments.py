@@ -29,6 +29,7 @@ import jax
 import mujoco
 import numpy as np
 
+from hopper_mjx import __version__
 from hopper_mjx.conditions import SCALE_FIELDS, Conditions, push
 from hopper_mjx.evaluate.engine import CONTROLLERS, AnyEvaluator
 from hopper_mjx.evaluate.reporting import (
@@ -109,6 +110,7 @@ def _meta(evaluator: AnyEvaluator, experiment: str, episodes: int, seed: int) ->
         "drop_height_m": p.drop_height,
         "start_tilt_deg": p.start_tilt_deg,
         "start_ang_vel": p.start_ang_vel,
+        "hopper_mjx_version": __version__,
     }
 
 
