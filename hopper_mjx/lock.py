@@ -46,7 +46,7 @@ def _holder(fd: int) -> str:
 
 
 def _flock(fd: int, tries: int) -> bool:
-    """Whether the flock was taken, trying `tries` times 20 ms apart (a `holder` probe holds the lock
+    """Whether the flock was taken, trying `tries` times 20 ms apart (a `check_free` probe holds the lock
     for a moment)."""
     for attempt in range(tries):
         try:

@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import re
 import sys
@@ -42,6 +41,7 @@ from pathlib import Path
 from typing import Any
 
 from hopper_mjx import files
+from hopper_mjx.intervals import success_cell
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path("docs/results")
@@ -56,26 +56,10 @@ BLOCK = re.compile(
 )
 NAME = re.compile(r"[a-z0-9_]+")
 COMMIT = re.compile(r"[0-9a-f]{7,40}")
-Z_95 = 1.959964  # the normal quantile of a two-sided 95% interval
 
 
 class ReportError(Exception):
     """A page or results file the report cannot render; the message names the file and the block."""
-
-
-def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
-    """95% Wilson score interval of a success rate. The same formula as
-    hopper_mjx.evaluate.reporting.wilson_interval, repeated here so the report needs no numpy."""
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
-def success_cell(successes: int, n: int) -> str:
-    """A success count as the experiments print it: "k/n = rate [95% interval]"."""
-    low, high = wilson_interval(successes, n)
-    return f"{successes}/{n} = {successes / n:.0%} [{low:.0%}, {high:.0%}]"
 
 
 def format_number(value: int | float, decimals: int | None = None) -> str:

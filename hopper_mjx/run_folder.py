@@ -15,9 +15,9 @@ written atomically (`hopper_mjx.files`), except the metrics file, whose torn las
 
 A run folder holds the run's files (RUN_ENTRIES) and nothing else of the run's making; files a user
 put there are never deleted or written over. `check_folder` says what a command may do with a folder
-before anything is computed: start a run (the folder is missing, empty or holds only a run's
-remains), resume one (it holds a run: a config.json that reads as a config), or replace one
-(`--overwrite`: it holds a run and nothing else, and only RUN_ENTRIES are deleted). One process
+before anything is computed: start a run (the folder is missing or empty), resume one (it holds a
+run: a config.json that reads as a config), or replace one (`--overwrite`: it holds a run and
+nothing else, and only RUN_ENTRIES are deleted). One process
 writes a run at a time: `RunFolder.writing` holds `run.lock` (hopper_mjx.lock) for as long as it
 writes.
 
@@ -33,7 +33,7 @@ import logging
 import os
 import re
 import shutil
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any, Literal
 
@@ -111,17 +111,19 @@ Mode = Literal["new", "resume", "overwrite"]
 
 
 def listing(names: list[str], most: int = 5) -> str:
+    """The first `most` names for a one-line message, and how many more there are."""
     shown = ", ".join(names[:most])
     return shown + (f" and {len(names) - most} more" if len(names) > most else "")
 
 
+def names_in(path: Path, ignored: Callable[[Path], bool]) -> list[str]:
+    """The entries of folder `path` that `ignored` does not pass, sorted, folders ending in "/"."""
+    return sorted(e.name + ("/" if e.is_dir() else "") for e in path.iterdir() if not ignored(e))
+
+
 def foreign_entries(path: Path) -> list[str]:
-    """The names in folder `path` that no run writes (a user's files), sorted."""
-    return sorted(
-        e.name + ("/" if e.is_dir() else "")
-        for e in path.iterdir()
-        if e.name not in RUN_ENTRIES and not files.is_temporary(e.name)
-    )
+    """The names in folder `path` that no run writes (a user's files)."""
+    return names_in(path, lambda e: e.name in RUN_ENTRIES or files.is_temporary(e.name))
 
 
 def run_config_problem(path: Path) -> str | None:
@@ -169,11 +171,7 @@ def check_folder(path: str | Path, mode: Mode, lock_is_ours: bool = False) -> No
                 "was deleted: move them, or train into another folder"
             )
         return
-    entries = sorted(
-        e.name + ("/" if e.is_dir() else "")
-        for e in path.iterdir()
-        if e.name != LOCK and not files.is_temporary(e.name)
-    )
+    entries = names_in(path, lambda e: e.name == LOCK or files.is_temporary(e.name))
     if entries:
         raise RunError(
             f"{path} is not empty and holds no run ({problem}; it holds {listing(entries)}); nothing was "

@@ -201,20 +201,19 @@ def check_sweep_folder(out: Path) -> None:
     """RunError unless `out` is missing, empty, or holds only a sweep's files and run folders (each
     one holding a run, or empty): a sweep never writes among a user's files. Checked before any run
     starts, so nothing is written when it fails."""
-    from hopper_mjx.run_folder import RunError, listing, run_config_problem
+    from hopper_mjx.run_folder import RunError, listing, names_in, run_config_problem
 
     if not out.exists():
         return
     if not out.is_dir():
         raise RunError(f"sweep --out: {out} is a file, not a folder")
-    foreign = sorted(
-        e.name + ("/" if e.is_dir() else "")
-        for e in out.iterdir()
-        if not (
+    foreign = names_in(
+        out,
+        lambda e: (
             e.name in SWEEP_FILES
             or files.is_temporary(e.name)
             or (e.is_dir() and (run_config_problem(e) is None or not any(e.iterdir())))
-        )
+        ),
     )
     if foreign:
         raise RunError(

@@ -565,6 +565,7 @@ def faulty_ars() -> ARS:
     return _NaNForHalf(env, TINY.ars, device_mesh(1))
 
 
+@pytest.mark.slow  # an ARS of its own faulty policy compiled: about 35 s cold
 def test_diverging_rollouts_are_counted_and_do_not_poison_the_update(faulty_ars: ARS) -> None:
     """From W = 0 exactly one rollout of each +/- pair diverges at its first step (later, those whose W
     has a positive sum): `diverged_episodes` counts them, and W and the normaliser are still updated
@@ -586,6 +587,7 @@ def test_diverging_rollouts_are_counted_and_do_not_poison_the_update(faulty_ars:
         state = new
 
 
+@pytest.mark.slow  # shares the faulty ARS above
 def test_a_non_finite_update_is_skipped_and_counted(faulty_ars: ARS) -> None:
     """The last guard: a state whose normaliser already overflowed (variance inf) cannot produce a finite
     update; the iteration keeps W and the normaliser as they were and flags `update_skipped`."""

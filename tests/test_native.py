@@ -33,7 +33,10 @@ def _actions(meaning: str) -> np.ndarray:
     return amplitude * np.sin(2 * np.pi * np.outer(t, np.linspace(2.0, 9.0, 8)))
 
 
-@pytest.mark.parametrize("meaning", ["target", "change"])
+@pytest.mark.parametrize(
+    "meaning",
+    ["target", pytest.param("change", marks=pytest.mark.slow)],  # each about 20 s cold
+)
 def test_native_step_follows_mjx_on_a_fixed_action_sequence(meaning: str) -> None:
     """Observation after every control step, native float64 against MJX float32, while both are
     upright: equal to float32 round-off grown over 400 steps (measured: 2e-7 m, 5e-6 m/s). The
@@ -118,6 +121,7 @@ def test_episodes_run_together_are_the_episodes_run_alone() -> None:
     assert native.run_episodes(task, policy, [], params.horizon_steps) == []  # no episodes, no error
 
 
+@pytest.mark.slow  # both engines over a batch of drops: about 50 s cold on 2 cores
 def test_native_and_mjx_evaluators_give_the_same_episodes() -> None:
     """The zero policy (falls in the rebound, at different times per seed) and the LQR (stands from
     some seeds, falls from others), each at two control rates: the same lengths to within a step."""
@@ -132,6 +136,7 @@ def test_native_and_mjx_evaluators_give_the_same_episodes() -> None:
         assert len(np.unique(a)) >= 3  # the episodes differ from each other: the match is not trivial
 
 
+@pytest.mark.slow  # both engines traced: about 30 s cold
 def test_both_engines_trace_each_episode_under_its_own_conditions() -> None:
     """`trace` with one row of conditions per episode (two drop heights): each episode starts at its
     own height, 0.15 m apart, and both engines record the same start."""

@@ -36,6 +36,7 @@ def _policy(p: jax.Array, state) -> jax.Array:
     return p @ state.obs
 
 
+@pytest.mark.slow  # a plain and a grouped rollout compiled: about 80 s cold on 2 cores
 def test_compaction_keeps_every_episode_and_steps_only_groups_of_live_rows(batch):
     env, gains, rngs, heights, centre = batch
 

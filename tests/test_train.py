@@ -200,6 +200,7 @@ def test_existing_run_is_not_overwritten_without_a_flag(uninterrupted, tmp_path,
     assert (out / "metrics.jsonl").read_text() == before
 
 
+@pytest.mark.slow  # a short learning run of its own shapes: about 3 minutes cold on 2 cores
 def test_short_hopper_run_beats_the_zero_policy(tmp_path):
     """15 iterations of quick.json (480 episodes from the 1 m drop) lengthen the evaluated episodes
     by at least 40% over the do-nothing policy on the same 10 seeded starts."""
@@ -219,6 +220,7 @@ def test_short_hopper_run_beats_the_zero_policy(tmp_path):
     assert learned >= 1.4 * zero, (learned, zero)
 
 
+@pytest.mark.slow  # a second environment compiled for the looser solver: about 25 s cold
 def test_the_rollout_solver_settings_reach_the_rollouts_only():
     """`ars.rollout_solver_*` set the perturbed rollouts' MJX solver; the evaluator's model stays as
     written. After a touchdown (the solver's constraints are the contacts) the two models' states
@@ -266,6 +268,7 @@ def test_the_loop_alone_gives_the_runs_rows_and_policy_and_writes_nothing(
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.slow  # its own iteration and evaluation compiled: about 50 s cold
 def test_the_evaluation_is_compiled_beside_the_first_iteration_and_only_once():
     """`iterate` compiles its evaluation in a background thread at the start, and the first
     evaluation runs that executable: XLA builds it once, and not on the main thread. (Three episodes:

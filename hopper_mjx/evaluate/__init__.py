@@ -36,7 +36,8 @@ from hopper_mjx.evaluate.experiments import (
     sensors_experiment,
     strip_indices,
 )
-from hopper_mjx.evaluate.reporting import breaking_points, reached, success_cell, summarise, wilson_interval
+from hopper_mjx.evaluate.reporting import breaking_points, reached, summarise
+from hopper_mjx.intervals import success_cell, wilson_interval
 
 __all__ = [
     "CONTROLLERS",

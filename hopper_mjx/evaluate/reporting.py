@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -15,6 +14,7 @@ import numpy as np
 
 from hopper_mjx.evaluate.engine import AnyEvaluator
 from hopper_mjx.files import Outputs
+from hopper_mjx.intervals import wilson_interval
 
 matplotlib.use("Agg")
 import matplotlib.animation
@@ -27,21 +27,6 @@ COLOURS = {"policy": "tab:blue", "lqr": "tab:orange", "zero": "tab:gray"}
 def reached(lengths_s: np.ndarray, horizon_s: float) -> np.ndarray:
     """Which episodes lasted the horizon (lengths are whole steps, so exact up to round-off)."""
     return lengths_s >= horizon_s - 1e-9
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """95% Wilson score interval of a success rate: still an interval at 0/n and n/n, where the normal
-    approximation collapses to a point."""
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
-def success_cell(successes: int, n: int) -> str:
-    """A success count as a table shows it: "k/n = rate [95% interval]"."""
-    low, high = wilson_interval(successes, n)
-    return f"{successes}/{n} = {successes / n:.0%} [{low:.0%}, {high:.0%}]"
 
 
 def summarise(lengths_s: np.ndarray, horizon_s: float) -> dict[str, float]:
