@@ -2,7 +2,7 @@
 with --execute, also runs each one top to bottom with its full settings and writes the executed copy,
 figures included, to docs/notebooks/ (what a reader sees on the web without running anything).
 
-    python notebooks/make_notebooks.py [--execute]
+    python notebooks/make_notebooks.py [--execute [NAME.ipynb ...]]
 
 Each notebook has one cell starting `# SMALL`: the test suite swaps it for smaller settings.
 """
@@ -330,6 +330,9 @@ def publish(name: str) -> None:
     NotebookClient(
         nb, timeout=3600, kernel_name="python3", resources={"metadata": {"path": str(HERE)}}
     ).execute()
+    for cell in nb.cells:  # XLA's own log lines (a slow-compile alarm) are not the notebook's output
+        if "outputs" in cell:
+            cell.outputs = [o for o in cell.outputs if o.get("name") != "stderr"]
     PUBLISHED.mkdir(parents=True, exist_ok=True)
     nbformat.write(nb, PUBLISHED / name)
     print(f"wrote {PUBLISHED / name}")
@@ -341,5 +344,5 @@ if __name__ == "__main__":
     for name, cells in NOTEBOOKS.items():
         write(name, cells)
     if "--execute" in sys.argv[1:]:
-        for name in NOTEBOOKS:
+        for name in [a for a in sys.argv[1:] if a in NOTEBOOKS] or NOTEBOOKS:
             publish(name)

@@ -16,7 +16,8 @@ from hopper_mjx.evaluate.engine import AnyEvaluator
 from hopper_mjx.files import Outputs
 from hopper_mjx.intervals import wilson_interval
 
-matplotlib.use("Agg")
+if "inline" not in matplotlib.get_backend():  # a notebook keeps its inline figures
+    matplotlib.use("Agg")
 import matplotlib.animation
 import matplotlib.pyplot as plt
 
