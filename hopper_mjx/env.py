@@ -371,6 +371,33 @@ class HopperTask:
         thinks in targets, or one that holds its last target between decisions, speaks this action."""
         return target - (act if self.params.action_meaning == "change" else self.act0)
 
+    def start(self, rng: jax.Array, conditions: Conditions) -> tuple[jax.Array, jax.Array]:
+        """(qpos, qvel), float32, of a drop under `conditions` with a seeded tilt and rotation rate.
+
+        `conditions.perturbation_scale` multiplies both the drawn tilt and rate (so their bounds), for
+        measuring how large a start a controller recovers from; 1 is the task's start, bit for bit.
+        Drawn with jax.random on jax.numpy alone (no MJX model), so that every engine (MJX, native
+        MuJoCo, the Gymnasium environment) starts the episode of a key from the very same state.
+        """
+        p, c = self.params, conditions
+        k_axis, k_tilt, k_rate_axis, k_rate = jax.random.split(rng, 4)
+        phi = jax.random.uniform(k_axis, (), minval=0.0, maxval=2 * jnp.pi)
+        tilt = c.perturbation_scale * jax.random.uniform(k_tilt, (), maxval=math.radians(p.start_tilt_deg))
+        quat = jnp.array(
+            [jnp.cos(tilt / 2), jnp.sin(tilt / 2) * jnp.cos(phi), jnp.sin(tilt / 2) * jnp.sin(phi), 0.0]
+        )
+        psi = jax.random.uniform(k_rate_axis, (), minval=0.0, maxval=2 * jnp.pi)
+        rate = c.perturbation_scale * jax.random.uniform(k_rate, (), maxval=p.start_ang_vel)
+        omega_world = rate * jnp.array([jnp.cos(psi), jnp.sin(psi), 0.0])
+        omega_local = quat_to_mat(quat).T @ omega_world
+        qpos = jnp.asarray(self.qpos0, dtype=jnp.float32)
+        qvel = jnp.zeros(self.mj_model.nv, dtype=jnp.float32)
+        for qadr, vadr in ((self.frame_qadr, self._frame_vadr), (self.leg_qadr, self._leg_vadr)):
+            qpos = qpos.at[qadr + 2].set(jnp.asarray(c.drop_height, jnp.float32) + self._centre_offset)
+            qpos = qpos.at[qadr + 3 : qadr + 7].set(quat)
+            qvel = qvel.at[vadr + 3 : vadr + 6].set(omega_local)
+        return qpos, qvel
+
 
 class HopperEnv(HopperTask):
     """Batchable hopper task on MJX. Construct once; `reset` and `step` are pure and jittable.
@@ -403,7 +430,6 @@ class HopperEnv(HopperTask):
         # On this process's own device: in a multi-process run jax.devices()[0] may belong to another.
         device = jax.local_devices()[0]
         self.model = mjx.put_model(self.mj_model, device=device)
-        self._qpos0 = jnp.asarray(self.qpos0, dtype=jnp.float32)
         self._act0 = jnp.asarray(self.act0, dtype=jnp.float32)
         self._data0 = mjx.make_data(self.model, device=device)
         # `step` for batched programs (hopper_mjx.rollout): Python traces MJX's step once per process
@@ -432,29 +458,10 @@ class HopperEnv(HopperTask):
         return self.model.replace(**scaled_fields(self.mj_model, conditions, jnp))
 
     def reset(self, rng: jax.Array, conditions: Conditions | None = None) -> State:
-        """A drop under `conditions` (default: the task's own) with a seeded tilt and rotation rate.
-
-        `conditions.perturbation_scale` multiplies both the drawn tilt and rate (so their bounds), for
-        measuring how large a start a controller recovers from; 1 is the task's start, bit for bit.
-        The noise stream is drawn from `rng` folded, so the start itself does not depend on it.
-        """
-        p = self.params
+        """A drop under `conditions` (default: the task's own) from the seeded start (`start`).
+        The noise stream is drawn from `rng` folded, so the start itself does not depend on it."""
         c = self.nominal() if conditions is None else conditions
-        k_axis, k_tilt, k_rate_axis, k_rate = jax.random.split(rng, 4)
-        phi = jax.random.uniform(k_axis, (), minval=0.0, maxval=2 * jnp.pi)
-        tilt = c.perturbation_scale * jax.random.uniform(k_tilt, (), maxval=math.radians(p.start_tilt_deg))
-        quat = jnp.array(
-            [jnp.cos(tilt / 2), jnp.sin(tilt / 2) * jnp.cos(phi), jnp.sin(tilt / 2) * jnp.sin(phi), 0.0]
-        )
-        psi = jax.random.uniform(k_rate_axis, (), minval=0.0, maxval=2 * jnp.pi)
-        rate = c.perturbation_scale * jax.random.uniform(k_rate, (), maxval=p.start_ang_vel)
-        omega_world = rate * jnp.array([jnp.cos(psi), jnp.sin(psi), 0.0])
-        omega_local = quat_to_mat(quat).T @ omega_world
-        qpos, qvel = self._qpos0, jnp.zeros(self.model.nv, dtype=jnp.float32)
-        for qadr, vadr in ((self.frame_qadr, self._frame_vadr), (self.leg_qadr, self._leg_vadr)):
-            qpos = qpos.at[qadr + 2].set(jnp.asarray(c.drop_height, jnp.float32) + self._centre_offset)
-            qpos = qpos.at[qadr + 3 : qadr + 7].set(quat)
-            qvel = qvel.at[vadr + 3 : vadr + 6].set(omega_local)
+        qpos, qvel = self.start(rng, c)
         data = self._data0.replace(qpos=qpos, qvel=qvel, act=self._act0, ctrl=jnp.zeros_like(self._act0))
         history = jnp.broadcast_to(self.observe(data), (MAX_LATENCY_STEPS + 1, OBS_SIZE))
         noise_rng, k_noise = jax.random.split(jax.random.fold_in(rng, 1))

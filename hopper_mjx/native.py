@@ -64,7 +64,8 @@ class NativePolicy:
 
 @dataclasses.dataclass(frozen=True)
 class EpisodeSpec:
-    """One native episode: its start, its controller ("policy", "lqr" or "zero"), its conditions (one
+    """One native episode: its start, its controller ("policy", "lqr" or "zero" in `run_episodes`;
+    "agent" when the Gymnasium environment's caller decides), its conditions (one
     row of numpy scalars: `Conditions.row`), the seed of its sensor noise, and, if `every` > 0, a
     trace of `count` + 1 records taken every `every` control steps."""
 
@@ -180,6 +181,91 @@ class _Batch:
                 mujoco.mj_sensorVel(m, d)
 
 
+class Episodes:
+    """A batch of native episodes advanced one control step at a time, by whoever decides their actions:
+    `run_episodes` (a policy, the LQR, zero) or the Gymnasium environment (an agent's action).
+
+    Each episode's conditions apply as in `HopperEnv.step`: the parameter scales (`native_model`), the
+    push on the frame, the hold, the end step, and the controller reading the observation
+    `latency_steps` control steps old plus noise (numpy's, seeded by the spec's `noise_seed`: the same
+    distribution as MJX's, not the same draws). Every `hold` control steps an episode decides a target
+    (`decide`), held until its next decision; a non-finite action ends the episode. The motor command of
+    every simulation step is (target - rest length) / dt, clamped by the model's ctrlrange. A step that
+    leaves the hopper tilted past a limit or diverged (non-finite or too fast a state, or MuJoCo's own
+    reset after a bad acceleration) ends the episode, as does reaching the horizon or its end step."""
+
+    def __init__(self, task: HopperTask, specs: list[EpisodeSpec], horizon_steps: int):
+        self.task, self.n, self.batch = task, len(specs), _Batch(task, specs)
+        self.rows = jax.tree_util.tree_map(lambda *x: np.stack(x), *(s.conditions for s in specs))
+        rows = self.rows
+        self.horizon = np.minimum(horizon_steps, rows.end_step.astype(np.int64))
+        self.hold, self.latency = rows.hold.astype(np.int64), rows.latency_steps.astype(np.int64)
+        self.push_start = rows.push_start_step.astype(np.int64)
+        self.push_end = rows.push_end_step.astype(np.int64)
+        self.noise_scale = np.stack([s.conditions.noise_scale(np) for s in specs])
+        self.noise = {
+            i: np.random.default_rng(s.noise_seed) for i, s in enumerate(specs) if np.any(self.noise_scale[i])
+        }
+        everyone = list(range(self.n))
+        self.act = self.batch.gather(self.batch.act, everyone)
+        obs = observe(task, self.act, self.batch.gather(self.batch.sensors, everyone))
+        self.history = np.repeat(obs[:, None], MAX_LATENCY_STEPS + 1, axis=1)
+        self.target = np.tile(task.act0, (self.n, 1))
+        self.steps = np.zeros(self.n, np.int64)
+        self.alive = np.ones(self.n, bool)
+        self.pushing = np.zeros(self.n, bool)
+        self.control = 0
+
+    def deciding(self) -> np.ndarray:
+        """The episodes that decide a target at this control step."""
+        return np.flatnonzero(self.alive & (self.control % self.hold == 0))
+
+    def sensed(self, rows: np.ndarray) -> np.ndarray:
+        """What the controllers of `rows` read now: their observation `latency_steps` control steps
+        old, plus this decision's draw of their sensor noise."""
+        sensed = self.history[rows, self.latency[rows]]
+        for j in np.flatnonzero([i in self.noise for i in rows]):
+            i = rows[j]
+            sensed[j] += self.noise_scale[i] * self.noise[i].standard_normal(sensed.shape[1])
+        return sensed
+
+    def decide(self, rows: np.ndarray, action: np.ndarray) -> None:
+        """Set the targets of `rows` from their actions; a non-finite action ends its episode."""
+        finite = np.all(np.isfinite(action), axis=1)
+        self.alive[rows[~finite]] = False
+        ok = rows[finite]
+        self.target[ok] = self.task.target(self.act[ok], action[finite], np)
+
+    def advance(self) -> np.ndarray:
+        """One control step (`action_repeat` simulation steps) of the episodes alive; returns them."""
+        task, batch, alive, steps = self.task, self.batch, self.alive, self.steps
+        stepping = live = np.flatnonzero(alive)
+        for repeat in range(task.action_repeat):
+            push = (self.push_start[live] <= steps[live]) & (steps[live] < self.push_end[live])
+            for i in live[push != self.pushing[live]]:
+                self.pushing[i] = not self.pushing[i]
+                batch.push[i][:] = self.rows.push_force[i] if self.pushing[i] else 0.0
+            rows_now = live.tolist()
+            batch.step(rows_now, (self.target[live] - self.act[live]) / task.dt, first=repeat == 0)
+            qpos, qvel = batch.gather(batch.qpos, rows_now), batch.gather(batch.qvel, rows_now)
+            self.act[live] = batch.gather(batch.act, rows_now)
+            reset = batch.gather(batch.warnings, rows_now)[:, BADQACC] > 0
+            upright = ~reset & task.sane(qpos, qvel, np) & task.upright(qpos, np)
+            steps[live] += upright
+            alive[live] = upright & (steps[live] < self.horizon[live])
+            live = live[alive[live]]
+        self.control += 1
+        return stepping
+
+    def sense(self, stepped: np.ndarray) -> np.ndarray:
+        """After `advance` (and anything watching it): the new observations of `stepped`, kept in their
+        histories; returned."""
+        self.batch.sense(stepped.tolist(), self.alive)
+        obs = observe(self.task, self.act[stepped], self.batch.gather(self.batch.sensors, stepped.tolist()))
+        self.history[stepped] = np.concatenate([obs[:, None], self.history[stepped, :-1]], axis=1)
+        return obs
+
+
 def run_episodes(
     task: HopperTask,
     policy: NativePolicy,
@@ -187,95 +273,57 @@ def run_episodes(
     horizon_steps: int,
     on_step: Callable[[mujoco.MjModel, mujoco.MjData], bool] | None = None,
 ) -> list[tuple[int, dict[str, np.ndarray] | None]]:
-    """(simulation steps upright, trace or None) of each episode, run side by side. Every `hold`
-    control steps an episode's controller decides a target, held until its next decision; a
-    non-finite action ends the episode, as does, when traced, its last record. The motor command of
-    every simulation step is (target - rest length) / dt, clamped by the model's ctrlrange. A step that
-    leaves the hopper tilted past a limit or diverged (non-finite or too fast a state, or MuJoCo's own
-    reset after a bad acceleration) ends the episode, as does reaching the horizon or its end step.
-
-    Each episode's conditions apply as in `HopperEnv.step`: the parameter scales (`native_model`), the
-    push on the frame, the hold, the end step, and the controller reading the observation
-    `latency_steps` control steps old plus noise (numpy's, seeded by the spec's `noise_seed`: the same
-    distribution as MJX's, not the same draws). `on_step(model, data)` (a viewer, a recorder; one
-    episode only) sees the state after every control step, the start included; returning False ends
-    the episode there.
+    """(simulation steps upright, trace or None) of each episode, run side by side (`Episodes`), each
+    by its spec's controller; when traced, an episode also ends with its last record.
+    `on_step(model, data)` (a viewer, a recorder; one episode only) sees the state after every control
+    step, the start included; returning False ends the episode there.
     """
     if on_step is not None and len(specs) != 1:
         raise ValueError("on_step watches one episode")
     if not specs:
         return []
-    n, batch = len(specs), _Batch(task, specs)
-    rows = jax.tree_util.tree_map(lambda *x: np.stack(x), *(s.conditions for s in specs))
-    horizon = np.minimum(horizon_steps, rows.end_step.astype(np.int64))
-    hold, latency = rows.hold.astype(np.int64), rows.latency_steps.astype(np.int64)
-    push_start, push_end = rows.push_start_step.astype(np.int64), rows.push_end_step.astype(np.int64)
-    noise_scale = np.stack([s.conditions.noise_scale(np) for s in specs])
-    noise = {i: np.random.default_rng(s.noise_seed) for i, s in enumerate(specs) if np.any(noise_scale[i])}
+    run = Episodes(task, specs, horizon_steps)
+    batch, alive = run.batch, run.alive
     controller = np.array([s.controller for s in specs])
     every = np.array([s.every for s in specs])
     count = np.array([s.count for s in specs])
-
-    everyone = list(range(n))
-    act = batch.gather(batch.act, everyone)
-    obs = observe(task, act, batch.gather(batch.sensors, everyone))
-    history = np.repeat(obs[:, None], MAX_LATENCY_STEPS + 1, axis=1)
-    records = [[probe(task, batch.qpos[i], act[i], obs[i])] if every[i] else [] for i in everyone]
-    target = np.tile(task.act0, (n, 1))
-    steps = np.zeros(n, np.int64)
-    alive = np.ones(n, bool)
-    pushing = np.zeros(n, bool)
+    everyone = range(run.n)
+    records = [
+        [probe(task, batch.qpos[i], run.act[i], run.history[i, 0])] if every[i] else [] for i in everyone
+    ]
     if on_step is not None:
         alive[0] = on_step(batch.models[0], batch.datas[0])
-    control = 0
     while alive.any():
-        deciding = np.flatnonzero(alive & (control % hold == 0))
+        deciding = run.deciding()
         if deciding.size:
-            sensed = history[deciding, latency[deciding]]
-            for j in np.flatnonzero([i in noise for i in deciding]):
-                i = deciding[j]
-                sensed[j] += noise_scale[i] * noise[i].standard_normal(sensed.shape[1])
+            sensed = run.sensed(deciding)
             action = _decide(
-                task, policy, controller[deciding], act[deciding], hold[deciding], sensed, batch, deciding
+                task,
+                policy,
+                controller[deciding],
+                run.act[deciding],
+                run.hold[deciding],
+                sensed,
+                batch,
+                deciding,
             )
-            finite = np.all(np.isfinite(action), axis=1)
-            alive[deciding[~finite]] = False
-            ok = deciding[finite]
-            target[ok] = task.target(act[ok], action[finite], np)
-        stepping = live = np.flatnonzero(alive)
-        for repeat in range(task.action_repeat):
-            push = (push_start[live] <= steps[live]) & (steps[live] < push_end[live])
-            for i in live[push != pushing[live]]:
-                pushing[i] = not pushing[i]
-                batch.push[i][:] = rows.push_force[i] if pushing[i] else 0.0
-            rows_now = live.tolist()
-            batch.step(rows_now, (target[live] - act[live]) / task.dt, first=repeat == 0)
-            qpos, qvel = batch.gather(batch.qpos, rows_now), batch.gather(batch.qvel, rows_now)
-            act[live] = batch.gather(batch.act, rows_now)
-            reset = batch.gather(batch.warnings, rows_now)[:, BADQACC] > 0
-            upright = ~reset & task.sane(qpos, qvel, np) & task.upright(qpos, np)
-            steps[live] += upright
-            alive[live] = upright & (steps[live] < horizon[live])
-            live = live[alive[live]]
-        control += 1
+            run.decide(deciding, action)
+        stepping = run.advance()
         if on_step is not None and stepping.size:
             alive[0] &= on_step(batch.models[0], batch.datas[0])
-        stepped = stepping.tolist()
-        batch.sense(stepped, alive)
-        obs = observe(task, act[stepping], batch.gather(batch.sensors, stepped))
-        history[stepping] = np.concatenate([obs[:, None], history[stepping, :-1]], axis=1)
-        for j in np.flatnonzero((every[stepping] > 0) & (control % np.maximum(every[stepping], 1) == 0)):
+        obs = run.sense(stepping)
+        for j in np.flatnonzero((every[stepping] > 0) & (run.control % np.maximum(every[stepping], 1) == 0)):
             i = stepping[j]
-            records[i].append(probe(task, batch.qpos[i], act[i], obs[j]))
+            records[i].append(probe(task, batch.qpos[i], run.act[i], obs[j]))
             alive[i] &= len(records[i]) <= count[i]
     results: list[tuple[int, dict[str, np.ndarray] | None]] = []
     for i in everyone:
         if not every[i]:
-            results.append((int(steps[i]), None))
+            results.append((int(run.steps[i]), None))
             continue
-        final = probe(task, batch.qpos[i], act[i], history[i, 0])
+        final = probe(task, batch.qpos[i], run.act[i], run.history[i, 0])
         trace = records[i] + [final] * (count[i] + 1 - len(records[i]))
-        results.append((int(steps[i]), {k: np.stack([r[k] for r in trace]) for k in trace[0]}))
+        results.append((int(run.steps[i]), {k: np.stack([r[k] for r in trace]) for k in trace[0]}))
     return results
 
 
