@@ -334,6 +334,8 @@ def _check_type(path: str, value: Any, hint: Any) -> Any:
             return None
         if typing.get_origin(option) is tuple and isinstance(value, list | tuple):
             items = typing.get_args(option)
+            if len(items) == 2 and items[1] is Ellipsis:  # tuple[int, ...]: any length
+                items = (items[0],) * len(value)
             if len(value) != len(items):
                 raise ConfigError(f"{path}: expected a list of {len(items)} numbers, got {show(value)}")
             return tuple(_check_type(path, v, t) for v, t in zip(value, items, strict=True))
@@ -410,6 +412,12 @@ MOVED_KEYS: dict[str, str] = {
 }
 """Where each key of the layout before the grouping by concern lives now. Every config, policy file,
 run folder and sweep written before holds the old keys; they load unchanged, with the same meaning."""
+
+
+def build(cls: type, raw: Any) -> Any:
+    """A frozen config dataclass of another tool (`hopper_mjx.ppo`) from JSON, checked as a training
+    config is: unknown keys, wrong types and out-of-range values stop with a message naming the key."""
+    return _build(cls, raw)
 
 
 def migrate(raw: Any) -> Any:

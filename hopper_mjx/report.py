@@ -78,6 +78,31 @@ def results_path(root: Path, name: str) -> Path:
     return root / RESULTS / f"{name}.json"
 
 
+def provenance_here(command: str, machine: str | None = None) -> dict[str, str]:
+    """A results file's provenance for a measurement made now, in this checkout: the command, the
+    commit (marked "+changes" when the tree differs from it), today's date (UTC), the machine (by
+    default its core count and platform) and the version."""
+    import datetime
+    import platform
+    import subprocess
+
+    from hopper_mjx import __version__
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+
+    commit = git("rev-parse", "--short", "HEAD") or "unknown"
+    if git("status", "--porcelain", "--untracked-files=no"):
+        commit += "+changes"
+    return {
+        "command": command,
+        "commit": commit,
+        "date": datetime.datetime.now(datetime.UTC).date().isoformat(),
+        "machine": machine or f"{os.cpu_count()}-core {platform.machine()} CPU, {platform.system()}",
+        "version": __version__,
+    }
+
+
 def load_results(root: Path, name: str) -> dict[str, Any]:
     """Read and check one results file: a missing file, bad JSON, a missing provenance key or a row
     of the wrong width is an error naming the file, not a half-rendered table."""
