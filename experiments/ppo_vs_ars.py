@@ -112,9 +112,13 @@ def load_any(path: Path):
 
 
 def score(args: tuple[str, str, int, int]) -> tuple[str, str, int, int]:
-    """(policy file, condition, episodes standing, episodes) through the Gymnasium environment."""
+    """(policy file, condition, episodes standing, episodes) through the Gymnasium environment: its
+    vector form, all episodes of the condition stepped together."""
     path, condition, episodes, first_seed = args
-    from hopper_mjx.gym import TensegrityHopperEnv
+    import gymnasium
+    import numpy as np
+
+    from hopper_mjx.gym import ENV_ID
 
     act, config = load_any(Path(path))
     ranges = dict(CONDITIONS[condition])
@@ -122,16 +126,15 @@ def score(args: tuple[str, str, int, int]) -> tuple[str, str, int, int]:
     if hold_hz is not None:
         hold = round(config["env"]["control_frequency_hz"] / hold_hz)
         ranges["hold"] = [hold, hold]
-    env = TensegrityHopperEnv({"env": config["env"], "conditions": ranges})
-    standing = 0
-    for i in range(episodes):
-        obs, _ = env.reset(seed=first_seed + i)
-        while True:
-            obs, _, terminated, truncated, _ = env.step(act(obs[None])[0])
-            if terminated or truncated:
-                standing += int(truncated)
-                break
-    return path, condition, standing, episodes
+    task = {"env": config["env"], "conditions": ranges}
+    env = gymnasium.make_vec(ENV_ID, num_envs=episodes, vectorization_mode="vector_entry_point", config=task)
+    obs, _ = env.reset(seed=first_seed)
+    standing, ended = np.zeros(episodes, bool), np.zeros(episodes, bool)
+    while not ended.all():
+        obs, _, terminated, truncated, _ = env.step(act(obs))
+        standing |= truncated
+        ended |= terminated | truncated
+    return path, condition, int(standing.sum()), episodes
 
 
 def policies(out: Path) -> list[Path]:

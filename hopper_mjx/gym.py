@@ -29,6 +29,8 @@ from typing import Any, ClassVar
 try:
     import gymnasium
     from gymnasium import spaces
+    from gymnasium.vector import AutoresetMode
+    from gymnasium.vector.utils import batch_space
 except ImportError as err:  # pragma: no cover - exercised only without the extra
     raise ImportError("hopper_mjx.gym needs Gymnasium: pip install -e '.[gym]' (or '.[playground]')") from err
 import jax
@@ -57,6 +59,75 @@ def task_config(
     return config_lib.load(config)
 
 
+class EpisodeSource:
+    """The seeded episodes of a config, as both environments start them: episode e of seed s starts
+    from key `PRNGKey(s)` (folded with e after the first), under conditions drawn from the config's
+    ranges as training draws them, with sensor-noise seed s * NOISE_SEED_STRIDE + e."""
+
+    def __init__(self, config: str | Path | dict[str, Any] | config_lib.TrainConfig | None):
+        self.config = task_config(config)
+        self.task = HopperTask(self.config.env)
+        self._draw = jax.jit(self.draw)
+
+    def draw(self, key: jax.Array) -> tuple[jax.Array, jax.Array, Conditions]:
+        """(qpos, qvel, conditions) of the episode of `key`."""
+        ranges, p = self.config.conditions, self.config.env
+        drawn = ranges.sample(jax.random.fold_in(key, 1), 1, p.drop_height, self.task.dt)
+        drawn = jax.tree_util.tree_map(lambda x: x[0], ranges.ended_after_push(drawn, self.task.dt))
+        qpos, qvel = self.task.start(key, drawn)
+        return qpos, qvel, drawn
+
+    def spec(self, seed: int, episode: int, conditions: Conditions | None = None) -> EpisodeSpec:
+        key = jax.random.PRNGKey(seed)
+        if episode:
+            key = jax.random.fold_in(key, episode)
+        qpos, qvel, drawn = self._draw(key)
+        chosen = jax.tree_util.tree_map(np.asarray, drawn if conditions is None else conditions)
+        return EpisodeSpec(
+            np.asarray(qpos, np.float64),
+            np.asarray(qvel, np.float64),
+            "agent",
+            chosen,
+            noise_seed=seed * NOISE_SEED_STRIDE + episode,
+        )
+
+    def spaces(self) -> tuple[spaces.Box, spaces.Box]:
+        """(observation space, action space) of one episode."""
+        task = self.task
+        observation = spaces.Box(-np.inf, np.inf, (task.observation_size,), np.float64)
+        if self.config.env.action_meaning == "target":
+            low, high = task.rest_range[:, 0] - task.act0, task.rest_range[:, 1] - task.act0
+        else:
+            limit = np.full(task.action_size, self.config.env.action_limit)
+            low, high = -limit, limit
+        return observation, spaces.Box(low, high, dtype=np.float64)
+
+    def start(self, specs: list[EpisodeSpec]) -> Episodes:
+        return Episodes(self.task, specs, self.config.env.horizon_steps)
+
+
+def decide_and_hold(run: Episodes, rows: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """One decision of `rows`: their targets from `actions`, then control steps until each episode
+    still alive is at its next decision; returns the simulation steps each row stood meanwhile."""
+    before = run.steps.copy()
+    run.decide(rows, actions)
+    while run.alive.any():
+        run.sense(run.advance())
+        if np.array_equal(run.deciding(), np.flatnonzero(run.alive)):
+            break
+    return run.steps - before
+
+
+def observations(run: Episodes) -> np.ndarray:
+    """What each controller reads at its next decision (drawing its noise, as the evaluator does when
+    it decides); for an ended episode, its plain latest observation."""
+    obs = run.history[:, 0].copy()
+    alive = np.flatnonzero(run.alive)
+    if alive.size:
+        obs[alive] = run.sensed(alive)
+    return obs
+
+
 class TensegrityHopperEnv(gymnasium.Env):
     """The hopper's standing task (module docstring)."""
 
@@ -71,33 +142,14 @@ class TensegrityHopperEnv(gymnasium.Env):
     ):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: {render_mode!r} is not one of None, 'rgb_array'")
-        self.config = task_config(config)
-        self.task = HopperTask(self.config.env)
+        self.source = EpisodeSource(config)
+        self.config, self.task = self.source.config, self.source.task
         self.render_mode, self.width, self.height = render_mode, width, height
         self.metadata = {**self.metadata, "render_fps": self.config.env.control_frequency_hz}
-        self.observation_space = spaces.Box(-np.inf, np.inf, (self.task.observation_size,), np.float64)
-        if self.config.env.action_meaning == "target":
-            low, high = (
-                self.task.rest_range[:, 0] - self.task.act0,
-                self.task.rest_range[:, 1] - self.task.act0,
-            )
-        else:
-            limit = np.full(self.task.action_size, self.config.env.action_limit)
-            low, high = -limit, limit
-        self.action_space = spaces.Box(low, high, dtype=np.float64)
-        self._draw = jax.jit(self._draw_episode)
+        self.observation_space, self.action_space = self.source.spaces()
         self._seed: int | None = None
         self._episode = 0
         self._run: Episodes | None = None
-
-    def _draw_episode(self, key: jax.Array) -> tuple[jax.Array, jax.Array, Conditions]:
-        """The episode of `key`: its conditions (from the config's ranges, as training draws them) and
-        its seeded start."""
-        ranges, p = self.config.conditions, self.config.env
-        drawn = ranges.sample(jax.random.fold_in(key, 1), 1, p.drop_height, self.task.dt)
-        drawn = jax.tree_util.tree_map(lambda x: x[0], ranges.ended_after_push(drawn, self.task.dt))
-        qpos, qvel = self.task.start(key, drawn)
-        return qpos, qvel, drawn
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """The next episode; `options={"conditions": Conditions}` (one row) replaces the drawn ones."""
@@ -106,45 +158,20 @@ class TensegrityHopperEnv(gymnasium.Env):
             self._seed, self._episode = int(seed), 0
         elif self._seed is None:
             self._seed, self._episode = int(self.np_random.integers(2**31)), 0
-        key = jax.random.PRNGKey(self._seed)
-        if self._episode:
-            key = jax.random.fold_in(key, self._episode)
-        qpos, qvel, drawn = self._draw(key)
-        conditions = (options or {}).get("conditions", drawn)
-        conditions = jax.tree_util.tree_map(np.asarray, conditions)
-        spec = EpisodeSpec(
-            np.asarray(qpos, np.float64),
-            np.asarray(qvel, np.float64),
-            "agent",
-            conditions,
-            noise_seed=self._seed * NOISE_SEED_STRIDE + self._episode,
-        )
+        spec = self.source.spec(self._seed, self._episode, (options or {}).get("conditions"))
         self._episode += 1
-        self._run = Episodes(self.task, [spec], self.config.env.horizon_steps)
-        return self._observation(), self._info()
+        self._run = self.source.start([spec])
+        return observations(self._run)[0], self._info()
 
     def step(self, action):
         run = self._run
         if run is None or not run.alive[0]:
             raise RuntimeError("step() called on an ended episode: call reset() first")
         action = np.asarray(action, np.float64).reshape(1, self.task.action_size)
-        before = int(run.steps[0])
-        run.decide(np.array([0]), action)
-        while run.alive[0]:
-            run.sense(run.advance())
-            if run.deciding().size:
-                break
+        (stood,) = decide_and_hold(run, np.array([0]), action)
         ended = not run.alive[0]
         fell = ended and run.steps[0] < run.horizon[0]
-        return self._observation(), float(run.steps[0] - before), fell, ended and not fell, self._info()
-
-    def _observation(self) -> np.ndarray:
-        """What the controller reads at its next decision (drawing its noise, as the evaluator does
-        when it decides); the plain latest observation once the episode has ended."""
-        run = self._run
-        if run.alive[0]:
-            return run.sensed(np.array([0]))[0]
-        return run.history[0, 0].copy()
+        return observations(run)[0], float(stood), fell, ended and not fell, self._info()
 
     def _info(self) -> dict[str, Any]:
         run = self._run
@@ -172,4 +199,67 @@ class TensegrityHopperEnv(gymnasium.Env):
         return frame
 
 
-gymnasium.register(ENV_ID, entry_point=TensegrityHopperEnv, disable_env_checker=False)
+class TensegrityHopperVectorEnv(gymnasium.vector.VectorEnv):
+    """`num_envs` episodes of the task stepped together, as the native evaluator batches them: far
+    faster per episode than one environment each. Env i of `reset(seed=s)` is the episode
+    `TensegrityHopperEnv.reset(seed=s + i)` starts, and its steps are that environment's.
+
+    The episodes run in lockstep, so the config's conditions must give one hold (`conditions.hold`
+    [k, k]). Autoreset is off (`AutoresetMode.DISABLED`): an ended episode stays ended, with zero
+    reward and no flags after the step that ended it, until `reset()` restarts all of them (a
+    partial `reset_mask` is refused)."""
+
+    metadata: ClassVar[dict[str, Any]] = {"autoreset_mode": AutoresetMode.DISABLED}
+
+    def __init__(
+        self, num_envs: int, config: str | Path | dict[str, Any] | config_lib.TrainConfig | None = None
+    ):
+        self.source = EpisodeSource(config)
+        self.config, self.task = self.source.config, self.source.task
+        hold = self.config.conditions.hold
+        if hold[0] != hold[1]:
+            raise ValueError(
+                f"conditions.hold: {list(hold)} draws several holds; the vector environment steps its "
+                "episodes in lockstep and needs one (e.g. [5, 5])"
+            )
+        self.num_envs = num_envs
+        self.single_observation_space, self.single_action_space = self.source.spaces()
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._seed: int | None = None
+        self._episode = 0
+        self._run: Episodes | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        mask = (options or {}).get("reset_mask")
+        if mask is not None and not np.all(mask):
+            raise NotImplementedError("the episodes run in lockstep: reset all of them (no reset_mask)")
+        super().reset(seed=seed)
+        if seed is not None:
+            self._seed, self._episode = int(seed), 0
+        elif self._seed is None:
+            self._seed, self._episode = int(self.np_random.integers(2**31)), 0
+        specs = [self.source.spec(self._seed + i, self._episode) for i in range(self.num_envs)]
+        self._episode += 1
+        self._run = self.source.start(specs)
+        return observations(self._run), {}
+
+    def step(self, actions):
+        run = self._run
+        if run is None:
+            raise RuntimeError("step() called before reset()")
+        alive = run.alive.copy()
+        actions = np.asarray(actions, np.float64).reshape(self.num_envs, self.task.action_size)
+        stood = decide_and_hold(run, np.flatnonzero(alive), actions[alive])
+        ended = alive & ~run.alive
+        fell = ended & (run.steps < run.horizon)
+        info = {"upright_s": run.steps * self.task.dt}
+        return observations(run), stood.astype(np.float64), fell, ended & ~fell, info
+
+
+gymnasium.register(
+    ENV_ID,
+    entry_point=TensegrityHopperEnv,
+    vector_entry_point=TensegrityHopperVectorEnv,
+    disable_env_checker=False,
+)

@@ -10,7 +10,8 @@ compilation is part of every budget. Brax's own evaluator is off: policies are s
 the project's evaluation code, the same for every learner.
 
 A config is JSON with two sections: `task` (a training config's `env` and `conditions`, as for ARS)
-and `ppo` (`PPOConfig`, Brax's arguments of the same names).
+and `ppo` (`PPOConfig`, Brax's arguments of the same names). Loading one needs none of the extras;
+training needs `[playground]`.
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ import numpy as np
 
 from hopper_mjx import config as config_lib
 from hopper_mjx.mlp_policy import MLPPolicy, save_mlp_policy
-from hopper_mjx.playground import TensegrityHopperStand, default_config
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,13 +153,16 @@ def train(
     from brax.training.agents.ppo import train as ppo
     from mujoco_playground import wrapper
 
+    from hopper_mjx.playground import TensegrityHopperStand, default_config
+
     allow_brax_on_this_jax()
     start = time.monotonic()
     env = TensegrityHopperStand(default_config(json.loads(config_lib.to_json(run.task))))
     task = json.loads(config_lib.to_json(env.task_config))
     interface = env.core.interface()
-    interface["action"]["learner_action"] = (
-        "action = action_scale_m * tanh(network output), m of target offset"
+    interface["policy"] = (
+        "action = action_scale_m * tanh(first 8 outputs of MLP((observation - mean) / std)), swish "
+        "between the layers (hopper_mjx.mlp_policy)"
     )
     hp = run.ppo
     if out.exists() and any(out.iterdir()):

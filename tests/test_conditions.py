@@ -147,6 +147,7 @@ def test_mass_scales_match_mujocos_own_constants() -> None:
     np.testing.assert_allclose(scaled.body_mass[1:], model.body_mass[1:] * [0.8, 1.25], rtol=1e-6)
 
 
+@pytest.mark.slow  # compiles an ARS iteration of its own: about 20-45 s cold
 def test_ars_draws_conditions_per_direction_within_the_ranges() -> None:
     """Each direction's + and - rollout share their conditions; the directions' differ, inside the
     ranges; the task's own ranges give the nominal conditions exactly."""

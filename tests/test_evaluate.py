@@ -108,6 +108,7 @@ def test_zero_policy_falls_and_the_lqr_does_not(outputs) -> None:
     assert row[("lqr", 1.0)]["success"] == 1.0
 
 
+@pytest.mark.slow  # compiles an evaluation of its own: about 25 s cold
 def test_hold_one_equals_plain_evaluation(evaluator: ev.Evaluator, outputs) -> None:
     """Deciding every step is the environment's own rate: the same lengths as the training evaluator's."""
     raw = json.loads((outputs[0] / "frequency.json").read_text())
@@ -119,6 +120,7 @@ def test_hold_one_equals_plain_evaluation(evaluator: ev.Evaluator, outputs) -> N
     np.testing.assert_array_equal(raw["lengths_s"]["policy"][0], np.asarray(plain) * evaluator.env.dt)
 
 
+@pytest.mark.slow  # compiles an environment at the lower rate: about 40 s cold
 def test_hold_equals_an_environment_at_the_lower_rate(evaluator: ev.Evaluator, outputs) -> None:
     """Holding the target 2 steps on the 1000 Hz environment is the 500 Hz environment, episode for episode;
     and it changes the outcome, so the comparison has teeth."""

@@ -19,7 +19,7 @@ from hopper_mjx import native  # noqa: E402
 from hopper_mjx.conditions import ConditionRanges, Conditions  # noqa: E402
 from hopper_mjx.config import TrainConfig  # noqa: E402
 from hopper_mjx.env import EnvParams  # noqa: E402
-from hopper_mjx.gym import ENV_ID, TensegrityHopperEnv  # noqa: E402
+from hopper_mjx.gym import ENV_ID, TensegrityHopperEnv, TensegrityHopperVectorEnv  # noqa: E402
 from hopper_mjx.policy import load_policy  # noqa: E402
 
 PAPER_POLICY = Path(__file__).resolve().parent.parent / "policies" / "paper.npz"
@@ -106,7 +106,7 @@ def test_held_pushed_noisy_episodes_equal_the_native_engines() -> None:
     env = TensegrityHopperEnv({"env": {**config["env"], "horizon_steps": SHORT}, "conditions": ranges})
     for seed in (1, 2):
         total, qpos, _, obs, (_, _, info) = _gym_episode(env, policy, seed)
-        drawn = jax.tree_util.tree_map(np.asarray, env._draw(jax.random.PRNGKey(seed))[2])
+        drawn = env.source.spec(seed, 0).conditions
         assert int(drawn.hold) == info["hold"] == 5 and int(drawn.push_end_step) > 0
         assert int(drawn.latency_steps) == 2
         steps, trace = _native_episode(env.task, policy, seed, drawn, SHORT, 5)
@@ -146,3 +146,37 @@ def test_starts_are_the_native_evaluators() -> None:
         own = env.start(key, Conditions.nominal(1.0, None, np))
         np.testing.assert_array_equal(qpos[i], np.asarray(own[0], np.float64))
         np.testing.assert_array_equal(qvel[i], np.asarray(own[1], np.float64))
+
+
+def test_the_vector_environment_runs_the_single_environments_episodes() -> None:
+    """`gymnasium.make_vec` gives the batched environment; env i of seed s is the single
+    environment's episode of seed s + i, return and final state to the last bit, under a held
+    target, pushes and sensor noise; an ended episode stays ended until the next reset."""
+    policy, config = _paper()
+    task = {
+        "env": {**config["env"], "horizon_steps": 1500},
+        "conditions": {
+            "hold": [5, 5],
+            "push_probability": 1.0,
+            "push_impulse_n_s": [4.0, 6.0],
+            "push_time_s": [0.6, 1.2],
+            "velocity_noise_m_s": [0.001, 0.001],
+        },
+    }
+    vector = gymnasium.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point", config=task)
+    obs, _ = vector.reset(seed=10)
+    returns, ended_at = np.zeros(4), np.full(4, -1)
+    for step in range(400):
+        obs, reward, terminated, truncated, _ = vector.step(policy(obs))
+        returns += reward
+        ended_at[(terminated | truncated) & (ended_at < 0)] = step
+        if (ended_at >= 0).all():
+            break
+    single = TensegrityHopperEnv(task)
+    for i in range(4):
+        total, qpos, *_ = _gym_episode(single, policy, 10 + i)
+        assert returns[i] == total and ended_at[i] == len(qpos) - 1
+        np.testing.assert_array_equal(vector.unwrapped._run.batch.qpos[i], qpos[-1])
+    assert 0 < returns.min() < 1500  # some pushes fell it: ends at different steps were exercised
+    with pytest.raises(ValueError, match=r"conditions\.hold"):
+        TensegrityHopperVectorEnv(2, {"conditions": {"hold": [1, 5]}})

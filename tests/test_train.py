@@ -15,7 +15,7 @@ from conftest import TINY, learning_columns
 from mujoco import mjx
 
 import hopper_mjx
-from hopper_mjx import cli
+from hopper_mjx import cli, ppo
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import MOVED_KEYS, TrainConfig, from_dict, to_dict
 from hopper_mjx.config import load as load_config
@@ -97,7 +97,14 @@ def _write(path: Path, raw) -> str:
 )
 def test_every_shipped_config_is_valid(path: Path, monkeypatch) -> None:
     """The configs a user is pointed to load, and read back as the same config; one that starts from
-    a shipped policy file finds it from the repository's root, and that file fits it."""
+    a shipped policy file finds it from the repository's root, and that file fits it. A PPO config
+    (`hopper_mjx.ppo`) is checked as one, its task as a training config."""
+    raw = json.loads(path.read_text())
+    if "ppo" in raw:
+        run = ppo.load(path)
+        assert run.task.env == from_dict(raw["task"]).env
+        assert run.ppo.num_envs == raw["ppo"]["num_envs"]
+        return
     cfg = load_config(path)
     assert from_dict(to_dict(cfg)) == cfg
     if cfg.start_from is not None:
