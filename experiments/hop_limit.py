@@ -34,7 +34,7 @@ Why these choices:
   searched in a run of its own and the last run reuses them (the same settings, checked).
 
 Usage: python experiments/hop_limit.py [--seeds 0 1] [--rounds 20] [--rollouts 512]
-       [--refine-rounds 8] [--search-cache /tmp/hop/cache] [--help]
+       [--refine-rounds 8] [--search-cache FOLDER] [--help]
 """
 
 from __future__ import annotations
