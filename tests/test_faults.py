@@ -139,6 +139,7 @@ def crashed(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple]:
     return results
 
 
+@pytest.mark.slow  # the `crashed` processes: a cold CLI compile of their own, about 100 s
 def test_cli_runs_keep_their_traced_and_compiled_programs_in_the_cache_folder(crashed) -> None:
     """The CLI's caches: the first run of TINY stores its traced iteration and evaluation in
     `traced/` and their executables in XLA's cache, and the three runs of the same shapes after it
@@ -176,6 +177,7 @@ def test_cache_folder_follows_the_environment(monkeypatch, environ, expected) ->
 # --- Kill, Ctrl-C, SIGTERM ------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # the `crashed` processes (above)
 def test_sigkill_during_an_iteration_resumes_from_the_last_checkpoint(crashed, uninterrupted) -> None:
     """SIGKILL while iteration 3 computes: rows 1-2 and checkpoint 2 survive. A torn last row (a kill in
     the middle of writing it) is dropped on resume, and the resumed run equals the uninterrupted one.
@@ -192,6 +194,7 @@ def test_sigkill_during_an_iteration_resumes_from_the_last_checkpoint(crashed, u
     assert not (run / LOCK).exists()
 
 
+@pytest.mark.slow  # the `crashed` processes (above)
 def test_a_cold_train_says_what_it_compiles_and_reports_progress_in_time(crashed) -> None:
     """The first `train` of a config with an empty cache: its first line within seconds of launch, then,
     before compiling, what it compiles, that it is not cached yet, where it will be kept and how long
@@ -221,6 +224,7 @@ def test_a_cold_train_says_what_it_compiles_and_reports_progress_in_time(crashed
     assert "from the compilation cache in" in warm
 
 
+@pytest.mark.slow  # the `crashed` processes (above)
 def test_a_second_train_on_the_same_folder_exits_2_naming_the_first(crashed) -> None:
     """Two `train` processes on one --out: the second, started while the first holds the folder (it
     was compiling), exits 2 in one line naming the first's pid and host, and writes nothing there
@@ -232,6 +236,7 @@ def test_a_second_train_on_the_same_folder_exits_2_naming_the_first(crashed) -> 
     assert f"{run} is being written by pid {holder_pid} on {socket.gethostname()}" in lines[0]
 
 
+@pytest.mark.slow  # the `crashed` processes (above)
 def test_sigkill_during_a_checkpoint_write_resumes_from_the_one_before(crashed, uninterrupted) -> None:
     """SIGKILL while checkpoint 4 is being written (all its files in orbax's temporary folder, not yet
     committed): it does not count; resume restores checkpoint 2, recomputes 3 and 4, drops their old
