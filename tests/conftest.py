@@ -43,17 +43,10 @@ from hopper_mjx.train import MACHINE, train  # noqa: E402
 with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
-# The suite runs on two pytest-xdist workers (pyproject addopts: `-n 2 --dist loadgroup`): XLA compiles
+# The suite runs on two pytest-xdist workers (pyproject addopts: `-n 2 --dist loadfile`): XLA compiles
 # on one core, so two workers compile two programs at once. A file's tests stay on one worker, so that
-# its module fixtures compile once; the files that share the `uninterrupted` training run are one group.
-SHARES_THE_TRAINING_RUN = {"test_faults.py", "test_output_folders.py", "test_train.py"}
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    for item in items:
-        name = item.path.name
-        item.add_marker(pytest.mark.xdist_group("uninterrupted" if name in SHARES_THE_TRAINING_RUN else name))
-
+# its module fixtures compile once; a session fixture compiles once per worker that uses it (grouping
+# the three files that share `uninterrupted` on one worker measured slower: 621 s against 586 s).
 
 BATCH = 8  # environments per rollout call: every call uses this size, so one compile serves all
 STEPS = 1000  # control steps per rollout call (1 s at the default 1000 Hz)
