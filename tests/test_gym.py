@@ -76,14 +76,18 @@ def test_registered_id_makes_the_task_of_a_config() -> None:
 
 
 @pytest.mark.parametrize("seed", range(10))
-def test_paper_policy_episodes_equal_the_native_engines(seed: int) -> None:
+@pytest.mark.parametrize("horizon", [SHORT, pytest.param(20000, marks=pytest.mark.slow)])  # whole: ~15 s each
+def test_paper_policy_episodes_equal_the_native_engines(seed: int, horizon: int) -> None:
     """Step for step: the pose, the rest lengths and the observation after every step, and the
-    episode's length, equal to the last bit those of `native.run_episodes` for the same start key."""
+    episode's length, equal to the last bit those of `native.run_episodes` for the same start key
+    (the default tests: the first 3 s; the slow checks: the task's whole 20 s)."""
     policy, config = _paper()
-    env = TensegrityHopperEnv({"env": {**config["env"], "horizon_steps": SHORT}, "conditions": {}}).unwrapped
+    env = TensegrityHopperEnv(
+        {"env": {**config["env"], "horizon_steps": horizon}, "conditions": {}}
+    ).unwrapped
     total, qpos, act, obs, (terminated, truncated, info) = _gym_episode(env, policy, seed)
     nominal = Conditions.nominal(env.task.params.drop_height, None, np)
-    steps, trace = _native_episode(env.task, policy, seed, nominal, SHORT, 1)
+    steps, trace = _native_episode(env.task, policy, seed, nominal, horizon, 1)
     assert total == steps == len(qpos) and info["upright_s"] == steps * env.task.dt
     assert truncated and not terminated  # the paper policy stands its whole (short) episode
     np.testing.assert_array_equal(qpos, trace["qpos"][1 : steps + 1])
