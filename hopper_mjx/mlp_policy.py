@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from hopper_mjx import __version__, files
-from hopper_mjx.policy import PolicyFileError
+from hopper_mjx.policy import PolicyFileError, read_fields
 
 KIND = "mlp"
 
@@ -79,13 +79,7 @@ def save_mlp_policy(path: str | Path, policy: MLPPolicy, interface: dict[str, An
 
 def load_mlp_policy(path: str | Path) -> MLPPolicy:
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            fields = {k: f[k] for k in f.files}
-    except FileNotFoundError:
-        raise PolicyFileError(f"{path}: no such policy file") from None
-    except (OSError, ValueError, EOFError) as err:
-        raise PolicyFileError(f"{path}: not a readable policy file ({err})") from None
+    fields = read_fields(path)
     if str(fields.get("kind", "")) != KIND:
         raise PolicyFileError(f"{path}: not an MLP policy file (hopper_mjx.policy reads linear ones)")
     count = int(fields["layers"])

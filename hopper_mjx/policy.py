@@ -77,7 +77,9 @@ def save_policy(
         )
 
 
-def _read_fields(path: Path) -> dict[str, np.ndarray]:
+def read_fields(path: Path) -> dict[str, np.ndarray]:
+    """Every array of a policy file (either kind: this module's, `hopper_mjx.mlp_policy`'s), or a
+    PolicyFileError naming the file."""
     try:
         with np.load(path, allow_pickle=False) as f:
             return {k: f[k] for k in f.files}
@@ -100,14 +102,14 @@ def _json_object(path: Path, fields: dict[str, np.ndarray], name: str) -> dict[s
 def load_info(path: str | Path) -> dict[str, Any]:
     """A policy file's `info` ({} for a file without one)."""
     path = Path(path)
-    fields = _read_fields(path)
+    fields = read_fields(path)
     return _json_object(path, fields, "info") if "info" in fields else {}
 
 
 def load_policy(path: str | Path) -> tuple[LinearPolicy, dict[str, Any]]:
     """Read a policy file; returns the policy and the config it was trained with."""
     path = Path(path)
-    fields = _read_fields(path)
+    fields = read_fields(path)
     missing = {"weights", "mean", "std", "action_scale", "config"} - set(fields)
     if missing:
         raise PolicyFileError(f"{path}: missing fields {sorted(missing)}")
