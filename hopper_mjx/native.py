@@ -241,6 +241,8 @@ class Episodes:
         task, batch, alive, steps = self.task, self.batch, self.alive, self.steps
         stepping = live = np.flatnonzero(alive)
         for repeat in range(task.action_repeat):
+            if not live.size:  # the last episode ended within this control step
+                break
             push = (self.push_start[live] <= steps[live]) & (steps[live] < self.push_end[live])
             for i in live[push != self.pushing[live]]:
                 self.pushing[i] = not self.pushing[i]

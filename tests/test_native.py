@@ -192,3 +192,19 @@ def _running(pid: int) -> bool:
     except FileNotFoundError:
         return False
     return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def test_an_episode_that_ends_within_a_control_step_ends_there() -> None:
+    """At 200 Hz (5 simulation steps a control step) the last live episode may fall between two
+    decisions: the control step stops there, as it does while others are still alive."""
+    task = HopperTask(EnvParams(control_frequency_hz=200.0, horizon_steps=3000))
+    zero = native.NativePolicy.of(LinearPolicy.zero())
+    qpos, qvel = task.start(jax.random.PRNGKey(0), Conditions.nominal(1.0, None, np))
+    spec = native.EpisodeSpec(
+        np.asarray(qpos, np.float64),
+        np.asarray(qvel, np.float64),
+        "policy",
+        Conditions.nominal(1.0, None, np),
+    )
+    ((steps, _),) = native.run_episodes(task, zero, [spec], 3000)
+    assert 0 < steps < 3000 and steps % task.action_repeat != 0  # it fell, mid-way through a control step
