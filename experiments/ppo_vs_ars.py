@@ -96,19 +96,16 @@ def train_ppo(seed: int, minutes: float, snapshots: list[float], out: Path) -> N
 
 def load_any(path: Path):
     """(act on a batch of observations, the policy's task config) of a linear or an MLP policy file."""
-    import numpy as np
-
     from hopper_mjx.mlp_policy import load_mlp_policy
     from hopper_mjx.native import NativePolicy
-    from hopper_mjx.policy import load_policy
+    from hopper_mjx.policy import PolicyFileError, load_policy
 
-    with np.load(path) as f:
-        kind = str(f["kind"]) if "kind" in f.files else "linear"
-    if kind == "mlp":
+    try:
         policy = load_mlp_policy(path)
-        return policy, policy.config
-    policy, config = load_policy(path)
-    return NativePolicy.of(policy), config
+    except PolicyFileError:  # a linear policy file (or none: load_policy names the problem)
+        linear, config = load_policy(path)
+        return NativePolicy.of(linear), config
+    return policy, policy.config
 
 
 def score(args: tuple[str, str, int, int]) -> tuple[str, str, int, int]:

@@ -490,6 +490,18 @@ LAYOUT_KEYS = ("num_devices", "distributed")
 """The `runtime` fields that choose the hardware, not the experiment: a run may be resumed with others."""
 
 
+def given(config: str | Path | dict[str, Any] | TrainConfig | None) -> TrainConfig:
+    """A config however a caller hands it over (a path, a JSON object, itself; None: the defaults, the
+    paper's task), validated: the ecosystem environments take any of these."""
+    if config is None:
+        return TrainConfig()
+    if isinstance(config, TrainConfig):
+        return config
+    if isinstance(config, dict):
+        return from_dict(config)
+    return load(config)
+
+
 def same_experiment(a: TrainConfig, b: TrainConfig) -> bool:
     """Equal in everything but the device layout (runtime's LAYOUT_KEYS)."""
 

@@ -46,28 +46,17 @@ ENV_ID = "hopper_mjx/TensegrityHopper-v0"
 NOISE_SEED_STRIDE = 1_000_003
 
 
-def task_config(
-    config: str | Path | dict[str, Any] | config_lib.TrainConfig | None,
-) -> config_lib.TrainConfig:
-    """A config from a path, a JSON object or itself; None is the default (paper) task."""
-    if config is None:
-        return config_lib.TrainConfig()
-    if isinstance(config, config_lib.TrainConfig):
-        return config
-    if isinstance(config, dict):
-        return config_lib.from_dict(config)
-    return config_lib.load(config)
-
-
 class EpisodeSource:
     """The seeded episodes of a config, as both environments start them: episode e of seed s starts
     from key `PRNGKey(s)` (folded with e after the first), under conditions drawn from the config's
     ranges as training draws them, with sensor-noise seed s * NOISE_SEED_STRIDE + e."""
 
     def __init__(self, config: str | Path | dict[str, Any] | config_lib.TrainConfig | None):
-        self.config = task_config(config)
+        self.config = config_lib.given(config)
         self.task = HopperTask(self.config.env)
         self._draw = jax.jit(self.draw)
+        self._seed: int | None = None
+        self._episode = 0
 
     def draw(self, key: jax.Array) -> tuple[jax.Array, jax.Array, Conditions]:
         """(qpos, qvel, conditions) of the episode of `key`."""
@@ -76,6 +65,16 @@ class EpisodeSource:
         drawn = jax.tree_util.tree_map(lambda x: x[0], ranges.ended_after_push(drawn, self.task.dt))
         qpos, qvel = self.task.start(key, drawn)
         return qpos, qvel, drawn
+
+    def next_episode(self, seed: int | None, np_random: np.random.Generator) -> tuple[int, int]:
+        """(seed, episode) a reset starts: episode 0 of a given seed, else the next episode of the
+        last seed (the first drawn from the environment's `np_random`)."""
+        if seed is not None or self._seed is None:
+            self._seed = int(seed) if seed is not None else int(np_random.integers(2**31))
+            self._episode = 0
+        else:
+            self._episode += 1
+        return self._seed, self._episode
 
     def spec(self, seed: int, episode: int, conditions: Conditions | None = None) -> EpisodeSpec:
         key = jax.random.PRNGKey(seed)
@@ -147,19 +146,13 @@ class TensegrityHopperEnv(gymnasium.Env):
         self.render_mode, self.width, self.height = render_mode, width, height
         self.metadata = {**self.metadata, "render_fps": self.config.env.control_frequency_hz}
         self.observation_space, self.action_space = self.source.spaces()
-        self._seed: int | None = None
-        self._episode = 0
         self._run: Episodes | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """The next episode; `options={"conditions": Conditions}` (one row) replaces the drawn ones."""
         super().reset(seed=seed)
-        if seed is not None:
-            self._seed, self._episode = int(seed), 0
-        elif self._seed is None:
-            self._seed, self._episode = int(self.np_random.integers(2**31)), 0
-        spec = self.source.spec(self._seed, self._episode, (options or {}).get("conditions"))
-        self._episode += 1
+        first, episode = self.source.next_episode(seed, self.np_random)
+        spec = self.source.spec(first, episode, (options or {}).get("conditions"))
         self._run = self.source.start([spec])
         return observations(self._run)[0], self._info()
 
@@ -226,8 +219,6 @@ class TensegrityHopperVectorEnv(gymnasium.vector.VectorEnv):
         self.single_observation_space, self.single_action_space = self.source.spaces()
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
-        self._seed: int | None = None
-        self._episode = 0
         self._run: Episodes | None = None
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -235,12 +226,8 @@ class TensegrityHopperVectorEnv(gymnasium.vector.VectorEnv):
         if mask is not None and not np.all(mask):
             raise NotImplementedError("the episodes run in lockstep: reset all of them (no reset_mask)")
         super().reset(seed=seed)
-        if seed is not None:
-            self._seed, self._episode = int(seed), 0
-        elif self._seed is None:
-            self._seed, self._episode = int(self.np_random.integers(2**31)), 0
-        specs = [self.source.spec(self._seed + i, self._episode) for i in range(self.num_envs)]
-        self._episode += 1
+        first, episode = self.source.next_episode(seed, self.np_random)
+        specs = [self.source.spec(first + i, episode) for i in range(self.num_envs)]
         self._run = self.source.start(specs)
         return observations(self._run), {}
 

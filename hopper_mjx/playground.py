@@ -47,16 +47,11 @@ of the rest-length range (`assets/hopper.xml`), so that +-1 spans at least the s
 CORE_FIELDS = ("target", "steps", "diverged", "conditions", "history", "rng")
 
 
-def task_config(task: str | dict[str, Any]) -> config_lib.TrainConfig:
-    """The task config from a path or a JSON object; its `env` and `conditions` sections are used
-    (its search and runtime sections are ARS's and play no part here)."""
-    return config_lib.from_dict(task) if isinstance(task, dict) else config_lib.load(task)
-
-
 def default_config(task: str | dict[str, Any] | None = None) -> config_dict.ConfigDict:
-    """Playground's config: the task (a training config's path or object; default the paper's task),
-    the action scale, and the control and simulation periods that follow from the task."""
-    cfg = task_config(task if task is not None else {})
+    """Playground's config: the task (a training config's path or object, of which the `env` and
+    `conditions` sections are used; default the paper's task), the action scale, and the control and
+    simulation periods that follow from the task."""
+    cfg = config_lib.given(task)
     env = HopperTask(cfg.env)
     return config_dict.ConfigDict(
         {
@@ -84,7 +79,7 @@ class TensegrityHopperStand(MjxEnv):
             config_overrides = rest
         super().__init__(config, config_overrides)
         task = self._config.task
-        self.task_config = task_config(task.to_dict())
+        self.task_config = config_lib.given(task.to_dict())
         conditions = self.task_config.conditions
         self.core = HopperEnv(self.task_config.env, vary_parameters=conditions.varies_parameters)
         expected = {"ctrl_dt": self.core.action_repeat * self.core.dt, "sim_dt": self.core.dt}
