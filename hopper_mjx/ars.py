@@ -229,7 +229,7 @@ class ARS:
         rng, deltas, weights, rngs, conditions = self.perturbations(state)
         out = self.rollouts(state.normalizer, weights, rngs, conditions)
 
-        returns = out.length_steps.astype(jnp.float32)
+        returns = out.returns
         ascent, sigma = ascent_direction(
             deltas,
             returns[:n],
@@ -264,6 +264,7 @@ class ARS:
         )
         metrics = {
             "mean_length_s": mean_len_s,
+            "mean_return": out.returns.mean(),
             "max_length_s": out.length_steps.max() * env.dt,
             "sim_steps": out.length_steps.sum(),
             "sim_steps_computed": out.computed_steps.sum(),

@@ -16,6 +16,7 @@ import dataclasses
 import logging
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -253,6 +254,26 @@ def _evaluation_message(name: str, engine: str, evaluator: Any) -> str:
     return f"{name} on MJX: compiling its batch of episodes, {COLD_EVALUATOR} the first time ({kept})"
 
 
+@contextlib.contextmanager
+def _progress_lines(name: str, evaluator: Any, every_s: float = Progress.PLAIN_EVERY_S):
+    """A line every `every_s` while an experiment runs: an evaluation is a few long batches, the first
+    of them compiled first, and would otherwise print nothing for minutes."""
+    t0, finished = time.perf_counter(), threading.Event()
+    before = evaluator.episodes_done
+
+    def tick() -> None:
+        while not finished.wait(every_s):
+            done = evaluator.episodes_done - before
+            doing = "compiling and running its first batch" if done == 0 else f"{done} episodes finished"
+            say(f"{name}: {time.perf_counter() - t0:.0f} s, {doing}")
+
+    threading.Thread(target=tick, daemon=True).start()
+    try:
+        yield
+    finally:
+        finished.set()
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> None:
     if args.episodes is not None and args.episodes < 1:
         raise UsageError(f"--episodes: must be at least 1, got {args.episodes}")
@@ -285,7 +306,8 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
         say(_evaluation_message(name, args.engine, evaluator))
         t0 = time.perf_counter()
         controllers = args.controllers if experiment.takes_controllers else None
-        table = ev.run_experiment(name, evaluator, policy, out, args.episodes, args.seed, controllers)
+        with _progress_lines(name, evaluator):
+            table = ev.run_experiment(name, evaluator, policy, out, args.episodes, args.seed, controllers)
         print(
             f"{name} ({args.engine}): {time.perf_counter() - t0:.0f} s, horizon {evaluator.horizon_s:g} s, "
             f"outputs in {out}"

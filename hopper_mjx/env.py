@@ -3,10 +3,11 @@
 `HopperEnv(params)` compiles nothing by itself; `reset(rng, drop_height)` and `step(state, action)` are
 pure functions of pytrees, so `jax.vmap` batches them (one drop height per environment) and `jax.jit`
 compiles them. Physics facts (geometry, masses, cable law, motor limits) live in `assets/hopper.xml`;
-this module reads them from the compiled model and adds only the task: observation, action, reward,
-termination and the seeded start.
+this module reads them from the compiled model. `HopperPhysics` is what every task shares: the body's
+observation, the action's meaning, the tilt limits and the seeded start; the task itself (what is
+asked, its extra observations and its reward: `hopper_mjx.tasks`) sits on it, chosen by `EnvParams.task`.
 
-Observation (44 numbers, float32, in this order):
+Observation (44 numbers of the body, float32, in this order, then the task's own, if any):
   [0:8]   cable rest lengths l0 of c0..c7 (m)
   [8:26]  positions of nodes n0..n5 relative to the frame's centre of mass (m), xyz per node
   [26:44] velocities of nodes n0..n5 (m/s), xyz per node
@@ -46,6 +47,7 @@ with contextlib.redirect_stdout(io.StringIO()):
     from mujoco import mjx
 
 from hopper_mjx.conditions import MAX_LATENCY_STEPS, Conditions, scaled_fields
+from hopper_mjx.tasks import TaskParams, make_task
 
 
 def _model_path() -> Path:
@@ -81,7 +83,8 @@ class EnvParams:
     `max_speed` (m/s and rad/s, any body coordinate): a state moving faster has blown up numerically (a
     1 m drop lands at 4.4 m/s); like a non-finite state or action, it ends the episode flagged `diverged`.
     `observation_frame` and `action_meaning`: see the module docstring (OBSERVATION_FRAMES,
-    ACTION_MEANINGS); `action_limit` bounds a "change" action only.
+    ACTION_MEANINGS); `action_limit` bounds a "change" action only. `task`: what is asked of the
+    robot (`hopper_mjx.tasks`; the paper's standing task by default).
     """
 
     drop_height: float = 1.0
@@ -96,6 +99,7 @@ class EnvParams:
     max_speed: float = 100.0
     observation_frame: str = "heading"
     action_meaning: str = "target"
+    task: TaskParams = dataclasses.field(default_factory=TaskParams)
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad field; reads the MJCF (natively, without starting
@@ -118,6 +122,10 @@ class EnvParams:
         for name, options in (("observation_frame", OBSERVATION_FRAMES), ("action_meaning", ACTION_MEANINGS)):
             if getattr(self, name) not in options:
                 raise ValueError(f"{name}: {getattr(self, name)!r} is not one of {', '.join(options)}")
+        try:
+            self.task.validate()
+        except ValueError as err:
+            raise ValueError(f"task.{err}") from None
         self.control_period()
         landing = math.sqrt(2.0 * _model_constants(self.rest_length_max)[1] * self.drop_height)
         if max(landing, self.start_ang_vel) >= self.max_speed:
@@ -164,6 +172,7 @@ def control_period_steps(control_frequency_hz: float, dt: float) -> int:
 @dataclasses.dataclass
 class State:
     """One environment's state. `steps` counts 1 ms simulation steps since the drop; `done` is sticky;
+    `task` is what the task keeps between control steps (`hopper_mjx.tasks`; empty for standing);
     `diverged` marks an episode that ended on a numerical fault (non-finite or `max_speed`-exceeding
     state, non-finite action) rather than by falling or at the horizon. `obs` is what the policy reads:
     the true observation of `latency_steps` control steps ago (`history`, newest first) plus the
@@ -179,6 +188,7 @@ class State:
     conditions: Conditions
     history: jax.Array
     rng: jax.Array
+    task: Any
 
 
 def load_model(rest_length_max: float | None = None) -> mujoco.MjModel:
@@ -206,11 +216,12 @@ def quat_to_mat(quat: jax.Array, xp: Any = jnp) -> jax.Array:
     )
 
 
-class HopperTask:
-    """The task's definition on the native model: observation, termination and the action's meaning,
-    as functions of (qpos, qvel, act) written once for jax.numpy and numpy (`xp`), so that the MJX
-    environment and the native float64 engine (`hopper_mjx.native`) compute the same quantities.
-    Starts no JAX backend."""
+class HopperPhysics:
+    """What every task shares, on the native model: the body's observation, the tilt limits, the
+    action's meaning and the seeded start, as functions of (qpos, qvel, act) written once for
+    jax.numpy and numpy (`xp`), so that the MJX environment and the native float64 engine
+    (`hopper_mjx.native`) compute the same quantities; and the task on top (`task`,
+    `hopper_mjx.tasks`), whose functions take this object. Starts no JAX backend."""
 
     def __init__(self, params: EnvParams = EnvParams()):
         params.validate()
@@ -233,14 +244,17 @@ class HopperTask:
         self._frame_ipos = m.body_ipos[self.frame_body].copy()
         self.rest_range = m.actuator_actrange.copy()
         foot = m.site("n4")
-        foot_gap0 = key.qpos[self.leg_qadr + 2] + foot.pos[2] - m.geom("n4").size[0]
+        self._foot_local, self.foot_radius = foot.pos.copy(), float(m.geom("n4").size[0])
+        foot_gap0 = key.qpos[self.leg_qadr + 2] + foot.pos[2] - self.foot_radius
         self._centre_offset = float(key.qpos[self.leg_qadr + 2] - foot_gap0)
         self._cos_leg_limit = math.cos(math.radians(params.leg_tilt_limit_deg))
         self._sin_frame_limit = math.sin(math.radians(params.frame_tilt_limit_deg))
+        self.task = make_task(params.task, self.action_repeat * self.dt)
 
     @property
     def observation_size(self) -> int:
-        return OBS_SIZE
+        """The body's observations and the task's."""
+        return OBS_SIZE + self.task.observation_size
 
     @property
     def action_size(self) -> int:
@@ -259,6 +273,8 @@ class HopperTask:
         )
         names = [f"rest_length_{c}" for c in CABLES]
         names += [f"{kind}_{n}_{a}" for kind in ("position", "velocity") for n in NODE_SITES for a in "xyz"]
+        task = self.task.interface()
+        names += task["observation"]
         if p.action_meaning == "target":
             meaning = (
                 "target rest length of each cable = reference_rest_length_m + action, clamped to the range"
@@ -275,7 +291,7 @@ class HopperTask:
         return {
             "observation": {
                 "order": names,
-                "units": "m, m/s",
+                "units": "m, m/s" + ("; the task's: see task" if task["observation"] else ""),
                 "positions": "node positions minus the frame's centre of mass, " + axes,
                 "velocities": "node velocities in the world frame, expressed in the " + axes,
                 "frame": p.observation_frame,
@@ -291,6 +307,7 @@ class HopperTask:
                 "change_limit_m": p.action_limit,
                 "motor_speed_m_per_s": float(m.actuator_ctrlrange[0, 1]),
             },
+            "task": task,
             "control_frequency_hz": p.control_frequency_hz,
             "timestep_s": self.dt,
             "policy": "action = action_scale * weights @ ((observation - mean) / std)",
@@ -323,6 +340,18 @@ class HopperTask:
             unturn = xp.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # turns by -yaw
             rel, vel = rel @ unturn.T, vel @ unturn.T
         return xp.concatenate([act, rel.ravel(), vel.ravel()])
+
+    def foot(self, qpos: jax.Array, xp: Any = jnp) -> jax.Array:
+        """World position of the foot node (n4), the centre of its cap, for states `qpos` (leading
+        axes); its clearance above the floor is z - `foot_radius`."""
+        rot = quat_to_mat(xp.moveaxis(qpos[..., self.leg_qadr + 3 : self.leg_qadr + 7], -1, 0), xp)
+        offset = xp.tensordot(self._foot_local, rot, axes=([0], [1]))
+        return qpos[..., self.leg_qadr : self.leg_qadr + 3] + xp.moveaxis(offset, 0, -1)
+
+    def yaw(self, qpos: jax.Array, xp: Any = jnp) -> jax.Array:
+        """The frame's yaw (radians) for states `qpos` (leading axes), as in `angles`."""
+        w, x, y, z = (qpos[..., self.frame_qadr + i] for i in range(3, 7))
+        return xp.arctan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
 
     def angles(self, qpos: jax.Array, xp: Any = jnp) -> tuple[jax.Array, jax.Array, jax.Array]:
         """(leg tilt from vertical, largest frame-edge elevation, frame yaw), radians. The leg's tilt is
@@ -399,7 +428,7 @@ class HopperTask:
         return qpos, qvel
 
 
-class HopperEnv(HopperTask):
+class HopperEnv(HopperPhysics):
     """Batchable hopper task on MJX. Construct once; `reset` and `step` are pure and jittable.
 
     Each state carries its episode's `Conditions` (`hopper_mjx.conditions`), which `step` applies:
@@ -443,6 +472,7 @@ class HopperEnv(HopperTask):
         return Conditions.nominal(self.params.drop_height)
 
     def observe(self, data: mjx.Data) -> jax.Array:
+        """The body's 44 observations, true (without latency and noise)."""
         return self.observation(data.qpos, data.qvel, data.act)
 
     def tilts(self, data: mjx.Data) -> tuple[jax.Array, jax.Array]:
@@ -468,9 +498,10 @@ class HopperEnv(HopperTask):
         if jax.dtypes.issubdtype(noise_rng.dtype, jax.dtypes.prng_key):  # a typed key: keep its raw bits,
             noise_rng = jax.random.key_data(noise_rng)  # so that a State stays a tree of plain arrays
         zero = jnp.zeros((), jnp.float32)
+        task = self.task.init(self, qpos, self._uniforms(jax.random.fold_in(rng, 2)))
         return State(
             data=data,
-            obs=self._sensed(history, c, k_noise),
+            obs=self._policy_input(self._sensed(history, c, k_noise), task),
             reward=zero,
             done=jnp.zeros((), bool),
             target=self._act0,
@@ -479,7 +510,18 @@ class HopperEnv(HopperTask):
             conditions=c,
             history=history,
             rng=noise_rng,
+            task=task,
         )
+
+    def _uniforms(self, key: jax.Array) -> jax.Array:
+        """The uniforms a task draws its next command from (none for standing)."""
+        return jax.random.uniform(key, (self.task.draws,))
+
+    def _policy_input(self, sensed: jax.Array, task: Any) -> jax.Array:
+        """What the policy reads: the body's observation as sensed, then the task's own, exact."""
+        if not self.task.observation_size:
+            return sensed
+        return jnp.concatenate([sensed, self.task.observation(task)])
 
     def _sensed(self, history: jax.Array, c: Conditions, key: jax.Array) -> jax.Array:
         """What the policy reads: the observation of `latency_steps` control steps ago, plus noise."""
@@ -524,10 +566,13 @@ class HopperEnv(HopperTask):
             [jnp.where(jnp.isfinite(true_obs), true_obs, 0.0)[None], state.history[:-1]]
         )
         rng, key = jax.random.split(state.rng)
+        standing = alive | (steps >= jnp.minimum(self.params.horizon_steps, c.end_step))
+        uniforms = self._uniforms(jax.random.fold_in(key, 1))
+        task, reward = self.task.step(self, state.task, data.qpos, steps - state.steps, standing, uniforms)
         new = State(
             data=data,
-            obs=self._sensed(history, c, key),
-            reward=(steps - state.steps).astype(jnp.float32),
+            obs=self._policy_input(self._sensed(history, c, key), task),
+            reward=reward,
             done=~alive,
             target=target,
             steps=steps,
@@ -535,6 +580,7 @@ class HopperEnv(HopperTask):
             conditions=c,
             history=history,
             rng=rng,
+            task=task,
         )
         kept = jax.tree_util.tree_map(lambda old, nxt: jnp.where(state.done, old, nxt), state, new)
         return dataclasses.replace(kept, reward=jnp.where(state.done, 0.0, new.reward))

@@ -6,16 +6,17 @@
 (or `gymnasium.make("hopper_mjx.gym:hopper_mjx/TensegrityHopper-v0")`, which imports this module itself).
 It is the evaluator's own native engine (`hopper_mjx.native.Episodes`) driven by the agent's actions, so
 an episode here is, step for step, the episode `hopper-mjx evaluate --engine native` runs: the same start
-(`HopperTask.start`), the same observation, action meaning, termination and per-episode conditions.
+(`HopperPhysics.start`), the same observation, action meaning, termination and per-episode conditions.
 
 - `config`: a training config (path, dict or `TrainConfig`); its `env` and `conditions` sections are
   the task (default: the paper's task). Each episode's conditions are drawn from `conditions`.
 - One `step` is one decision: the action sets the cables' targets, held for the episode's `hold`
   control steps. The observation is what the controller reads at that decision (44 numbers, latency
-  and sensor noise included; `HopperTask.interface`, stored in every policy file, gives the order,
+  and sensor noise included; `HopperPhysics.interface`, stored in every policy file, gives the order,
   units and axes); the action is the task's (metres, `env.action_meaning`).
-- The reward is the number of simulation steps the hopper stayed upright during the step, as in the
-  MJX environment, so an episode's return is its length in steps. `terminated`: it fell or the
+- The reward is the task's, as in the MJX environment (`hopper_mjx.tasks`): for standing, the number
+  of simulation steps the hopper stayed upright during the step, so an episode's return is its length
+  in steps. `terminated`: it fell or the
   simulation diverged; `truncated`: it reached the horizon or its conditions' end.
 - `reset(seed=s)` starts the episode of key `jax.random.PRNGKey(s)` with sensor-noise seed `s`; later
   resets without a seed take the next episodes of that seed.
@@ -39,7 +40,7 @@ import numpy as np
 
 from hopper_mjx import config as config_lib
 from hopper_mjx.conditions import Conditions
-from hopper_mjx.env import HopperTask
+from hopper_mjx.env import HopperPhysics
 from hopper_mjx.native import Episodes, EpisodeSpec
 
 ENV_ID = "hopper_mjx/TensegrityHopper-v0"
@@ -53,7 +54,7 @@ class EpisodeSource:
 
     def __init__(self, config: str | Path | dict[str, Any] | config_lib.TrainConfig | None):
         self.config = config_lib.given(config)
-        self.task = HopperTask(self.config.env)
+        self.task = HopperPhysics(self.config.env)
         self._draw = jax.jit(self.draw)
         self._seed: int | None = None
         self._episode = 0
@@ -107,20 +108,23 @@ class EpisodeSource:
 
 def decide_and_hold(run: Episodes, rows: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """One decision of `rows`: their targets from `actions`, then control steps until each episode
-    still alive is at its next decision; returns the simulation steps each row stood meanwhile."""
-    before = run.steps.copy()
+    still alive is at its next decision; returns each episode's reward meanwhile (the task's: for
+    standing, the simulation steps it stood)."""
+    before = run.returns.copy()
     run.decide(rows, actions)
     while run.alive.any():
         run.sense(run.advance())
         if np.array_equal(run.deciding(), np.flatnonzero(run.alive)):
             break
-    return run.steps - before
+    return run.returns - before
 
 
 def observations(run: Episodes) -> np.ndarray:
     """What each controller reads at its next decision (drawing its noise, as the evaluator does when
     it decides); for an ended episode, its plain latest observation."""
     obs = run.history[:, 0].copy()
+    if run.physics.task.observation_size:
+        obs = np.concatenate([obs, run.task_observation(np.arange(run.n))], axis=1)
     alive = np.flatnonzero(run.alive)
     if alive.size:
         obs[alive] = run.sensed(alive)
@@ -161,10 +165,10 @@ class TensegrityHopperEnv(gymnasium.Env):
         if run is None or not run.alive[0]:
             raise RuntimeError("step() called on an ended episode: call reset() first")
         action = np.asarray(action, np.float64).reshape(1, self.task.action_size)
-        (stood,) = decide_and_hold(run, np.array([0]), action)
+        (reward,) = decide_and_hold(run, np.array([0]), action)
         ended = not run.alive[0]
         fell = ended and run.steps[0] < run.horizon[0]
-        return observations(run)[0], float(stood), fell, ended and not fell, self._info()
+        return observations(run)[0], float(reward), fell, ended and not fell, self._info()
 
     def _info(self) -> dict[str, Any]:
         run = self._run
@@ -237,11 +241,11 @@ class TensegrityHopperVectorEnv(gymnasium.vector.VectorEnv):
             raise RuntimeError("step() called before reset()")
         alive = run.alive.copy()
         actions = np.asarray(actions, np.float64).reshape(self.num_envs, self.task.action_size)
-        stood = decide_and_hold(run, np.flatnonzero(alive), actions[alive])
+        rewards = decide_and_hold(run, np.flatnonzero(alive), actions[alive])
         ended = alive & ~run.alive
         fell = ended & (run.steps < run.horizon)
         info = {"upright_s": run.steps * self.task.dt}
-        return observations(run), stood.astype(np.float64), fell, ended & ~fell, info
+        return observations(run), rewards.astype(np.float64), fell, ended & ~fell, info
 
 
 gymnasium.register(

@@ -43,7 +43,7 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
-from hopper_mjx.env import HopperTask, State
+from hopper_mjx.env import HopperPhysics, State
 
 FreeJoints = tuple[tuple[int, int], tuple[int, int]]
 
@@ -314,7 +314,7 @@ def design_lqr(
 
 
 def rollout_native(
-    task: HopperTask,
+    task: HopperPhysics,
     controller: LQRController | None,
     qpos: np.ndarray,
     qvel: np.ndarray,
@@ -322,7 +322,7 @@ def rollout_native(
     horizon_steps: int = 20000,
 ) -> int:
     """Simulation steps the hopper stays upright under `controller` (None: motors held), natively, on
-    `task`'s model and ended by its termination test (`HopperTask.standing_natively`).
+    `task`'s model and ended by its termination test (`HopperPhysics.standing_natively`).
 
     The command is applied every step, as the env does at its default 1 kHz; the motor limit is the
     model's ctrlrange and the rest-length limit its actrange, as in the env.

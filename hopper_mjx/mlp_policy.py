@@ -3,7 +3,7 @@
 The file (.npz) holds the policy network's layers, the observation normaliser's mean and std, the scale
 from the network's tanh-squashed output to the task's action (m), the task config it was trained on
 (`env` and `conditions`, which `hopper_mjx.gym.TensegrityHopperEnv` takes) and the task's interface
-(`HopperTask.interface`: observation order and axes, action meaning, control rate), so that nothing
+(`HopperPhysics.interface`: observation order and axes, action meaning, control rate), so that nothing
 of Brax, Flax or Playground is needed to act:
 
     action = action_scale_m * tanh(first 8 outputs of MLP((obs - mean) / std))

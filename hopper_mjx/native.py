@@ -2,7 +2,7 @@
 
 A result that holds only in MJX could live off float32 round-off or an MJX artefact; this engine runs
 the same MJCF with MuJoCo's C step in double precision, with the action, hold and termination computed
-by the same `HopperTask` functions on numpy, from the same seeded starts (drawn by the MJX
+by the same `HopperPhysics` functions on numpy, from the same seeded starts (drawn by the MJX
 environment's `reset` and cast to float64). `NativeEvaluator` answers the MJX `Evaluator`'s
 `lengths_s` and `trace`, so every experiment of `hopper_mjx.evaluate` runs on either engine.
 
@@ -33,7 +33,7 @@ import numpy as np
 
 from hopper_mjx.conditions import MAX_LATENCY_STEPS, Conditions, native_model
 from hopper_mjx.distributed import available_cores
-from hopper_mjx.env import MODEL_PATH, NODE_SITES, EnvParams, HopperEnv, HopperTask
+from hopper_mjx.env import MODEL_PATH, NODE_SITES, EnvParams, HopperEnv, HopperPhysics
 from hopper_mjx.lqr import LQRController, design_lqr
 from hopper_mjx.policy import LinearPolicy
 
@@ -78,10 +78,10 @@ class EpisodeSpec:
     count: int = 0
 
 
-def sensing_model(task: HopperTask) -> mujoco.MjModel:
-    """The task's model with the observation's inputs added as sensors, which MuJoCo computes in C
+def sensing_model(physics: HopperPhysics) -> mujoco.MjModel:
+    """The task model with the observation's inputs added as sensors, which MuJoCo computes in C
     within `mj_step1`: node positions and velocities (world), the frame's centre of mass and its x
-    axis (for the heading). Sensors are outputs only: the physics is the task model's."""
+    axis (for the heading). Sensors are outputs only: the physics is the model's."""
     spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
     site, body = mujoco.mjtObj.mjOBJ_SITE, mujoco.mjtObj.mjOBJ_BODY
     for kind in (mujoco.mjtSensor.mjSENS_FRAMEPOS, mujoco.mjtSensor.mjSENS_FRAMELINVEL):
@@ -92,18 +92,18 @@ def sensing_model(task: HopperTask) -> mujoco.MjModel:
         type=mujoco.mjtSensor.mjSENS_FRAMEXAXIS, objtype=mujoco.mjtObj.mjOBJ_XBODY, objname="frame"
     )
     model = spec.compile()
-    model.actuator_actrange[:] = task.mj_model.actuator_actrange  # a config's rest_length_max
+    model.actuator_actrange[:] = physics.mj_model.actuator_actrange  # a config's rest_length_max
     return model
 
 
-def observe(task: HopperTask, act: np.ndarray, sensors: np.ndarray) -> np.ndarray:
-    """The 44 observations (`HopperTask.observation`) of a batch of rows, from their rest lengths and
+def observe(physics: HopperPhysics, act: np.ndarray, sensors: np.ndarray) -> np.ndarray:
+    """The 44 observations (`HopperPhysics.observation`) of a batch of rows, from their rest lengths and
     `sensing_model`'s readings."""
     nodes = len(NODE_SITES)
     pos = sensors[:, : 3 * nodes].reshape(-1, nodes, 3)
     vel = sensors[:, 3 * nodes : 6 * nodes].reshape(-1, nodes, 3)
     rel = pos - sensors[:, None, 6 * nodes : 6 * nodes + 3]
-    if task.params.observation_frame == "heading":
+    if physics.params.observation_frame == "heading":
         axis = sensors[:, 6 * nodes + 3 :]
         yaw = np.arctan2(axis[:, 1], axis[:, 0])
         c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
@@ -114,9 +114,9 @@ def observe(task: HopperTask, act: np.ndarray, sensors: np.ndarray) -> np.ndarra
     return np.concatenate([act, rel.reshape(len(act), -1), vel.reshape(len(act), -1)], axis=1)
 
 
-def probe(task: HopperTask, qpos: np.ndarray, act: np.ndarray, obs: np.ndarray) -> dict[str, Any]:
+def probe(physics: HopperPhysics, qpos: np.ndarray, act: np.ndarray, obs: np.ndarray) -> dict[str, Any]:
     """What a trace keeps, as the MJX evaluator's probe does."""
-    leg, frame, yaw = task.angles(qpos, np)
+    leg, frame, yaw = physics.angles(qpos, np)
     return {
         "leg_tilt_deg": np.degrees(leg),
         "frame_tilt_deg": np.degrees(frame),
@@ -128,8 +128,8 @@ def probe(task: HopperTask, qpos: np.ndarray, act: np.ndarray, obs: np.ndarray) 
 
 
 @functools.cache
-def _lqr(task: HopperTask) -> LQRController:
-    return design_lqr(task.mj_model)
+def _lqr(physics: HopperPhysics) -> LQRController:
+    return design_lqr(physics.mj_model)
 
 
 class _Batch:
@@ -137,14 +137,14 @@ class _Batch:
     reads and writes, taken once: going through MjData each step costs up to a microsecond an access
     (1.2 us for the warning counter, measured), more than copying out of a kept view."""
 
-    def __init__(self, task: HopperTask, specs: list[EpisodeSpec]):
-        base = sensing_model(task)
+    def __init__(self, physics: HopperPhysics, specs: list[EpisodeSpec]):
+        base = sensing_model(physics)
         self.models = [
             native_model(base, s.conditions) if s.conditions.scales_parameters() else base for s in specs
         ]
         self.datas = [mujoco.MjData(m) for m in self.models]
         for m, d, s in zip(self.models, self.datas, specs, strict=True):
-            d.qpos[:], d.qvel[:], d.act[:] = s.qpos, s.qvel, task.act0
+            d.qpos[:], d.qvel[:], d.act[:] = s.qpos, s.qvel, physics.act0
             mujoco.mj_step1(m, d)
         self.qpos = [d.qpos for d in self.datas]
         self.qvel = [d.qvel for d in self.datas]
@@ -152,7 +152,7 @@ class _Batch:
         self.ctrl = [d.ctrl for d in self.datas]
         self.sensors = [d.sensordata for d in self.datas]
         self.warnings = [d.warning.number for d in self.datas]
-        self.push = [d.xfrc_applied[task.frame_body, :3] for d in self.datas]
+        self.push = [d.xfrc_applied[physics.frame_body, :3] for d in self.datas]
 
     def gather(self, field: list[np.ndarray], rows: list[int]) -> np.ndarray:
         return np.stack([field[i] for i in rows])
@@ -192,10 +192,13 @@ class Episodes:
     (`decide`), held until its next decision; a non-finite action ends the episode. The motor command of
     every simulation step is (target - rest length) / dt, clamped by the model's ctrlrange. A step that
     leaves the hopper tilted past a limit or diverged (non-finite or too fast a state, or MuJoCo's own
-    reset after a bad acceleration) ends the episode, as does reaching the horizon or its end step."""
+    reset after a bad acceleration) ends the episode, as does reaching the horizon or its end step.
+    The task (`physics.task`, `hopper_mjx.tasks`) runs on numpy after every control step, as in MJX:
+    its observations follow the body's, its rewards add up in `returns`, and its commands are drawn
+    from numpy's generator seeded by the spec's `noise_seed` (the same distribution as MJX's)."""
 
-    def __init__(self, task: HopperTask, specs: list[EpisodeSpec], horizon_steps: int):
-        self.task, self.n, self.batch = task, len(specs), _Batch(task, specs)
+    def __init__(self, physics: HopperPhysics, specs: list[EpisodeSpec], horizon_steps: int):
+        self.physics, self.n, self.batch = physics, len(specs), _Batch(physics, specs)
         self.rows = jax.tree_util.tree_map(lambda *x: np.stack(x), *(s.conditions for s in specs))
         rows = self.rows
         self.horizon = np.minimum(horizon_steps, rows.end_step.astype(np.int64))
@@ -208,13 +211,30 @@ class Episodes:
         }
         everyone = list(range(self.n))
         self.act = self.batch.gather(self.batch.act, everyone)
-        obs = observe(task, self.act, self.batch.gather(self.batch.sensors, everyone))
+        obs = observe(physics, self.act, self.batch.gather(self.batch.sensors, everyone))
         self.history = np.repeat(obs[:, None], MAX_LATENCY_STEPS + 1, axis=1)
-        self.target = np.tile(task.act0, (self.n, 1))
+        self.target = np.tile(physics.act0, (self.n, 1))
         self.steps = np.zeros(self.n, np.int64)
         self.alive = np.ones(self.n, bool)
         self.pushing = np.zeros(self.n, bool)
         self.control = 0
+        self.returns = np.zeros(self.n)
+        draws = physics.task.draws
+        self.commands = [np.random.default_rng((s.noise_seed, 1)) for s in specs] if draws else []
+        qpos = self.batch.gather(self.batch.qpos, everyone)
+        self.task_state = physics.task.init(physics, qpos, self._uniforms(np.arange(self.n)), np)
+
+    def _uniforms(self, rows: np.ndarray) -> np.ndarray:
+        """The uniforms of the next commands of `rows` (none for standing)."""
+        draws = self.physics.task.draws
+        if not draws:
+            return np.zeros((len(rows), 0))
+        return np.array([self.commands[i].random(draws) for i in rows])
+
+    def task_observation(self, rows: np.ndarray) -> np.ndarray:
+        """The task's observations of `rows` (after the body's), exact."""
+        task = self.physics.task
+        return task.observation(_rows(self.task_state, rows), np).reshape(len(rows), task.observation_size)
 
     def deciding(self) -> np.ndarray:
         """The episodes that decide a target at this control step."""
@@ -227,20 +247,23 @@ class Episodes:
         for j in np.flatnonzero([i in self.noise for i in rows]):
             i = rows[j]
             sensed[j] += self.noise_scale[i] * self.noise[i].standard_normal(sensed.shape[1])
-        return sensed
+        if not self.physics.task.observation_size:
+            return sensed
+        return np.concatenate([sensed, self.task_observation(rows)], axis=1)
 
     def decide(self, rows: np.ndarray, action: np.ndarray) -> None:
         """Set the targets of `rows` from their actions; a non-finite action ends its episode."""
         finite = np.all(np.isfinite(action), axis=1)
         self.alive[rows[~finite]] = False
         ok = rows[finite]
-        self.target[ok] = self.task.target(self.act[ok], action[finite], np)
+        self.target[ok] = self.physics.target(self.act[ok], action[finite], np)
 
     def advance(self) -> np.ndarray:
         """One control step (`action_repeat` simulation steps) of the episodes alive; returns them."""
-        task, batch, alive, steps = self.task, self.batch, self.alive, self.steps
+        physics, batch, alive, steps = self.physics, self.batch, self.alive, self.steps
         stepping = live = np.flatnonzero(alive)
-        for repeat in range(task.action_repeat):
+        before = steps[stepping].copy()
+        for repeat in range(physics.action_repeat):
             if not live.size:  # the last episode ended within this control step
                 break
             push = (self.push_start[live] <= steps[live]) & (steps[live] < self.push_end[live])
@@ -248,28 +271,56 @@ class Episodes:
                 self.pushing[i] = not self.pushing[i]
                 batch.push[i][:] = self.rows.push_force[i] if self.pushing[i] else 0.0
             rows_now = live.tolist()
-            batch.step(rows_now, (self.target[live] - self.act[live]) / task.dt, first=repeat == 0)
+            batch.step(rows_now, (self.target[live] - self.act[live]) / physics.dt, first=repeat == 0)
             qpos, qvel = batch.gather(batch.qpos, rows_now), batch.gather(batch.qvel, rows_now)
             self.act[live] = batch.gather(batch.act, rows_now)
             reset = batch.gather(batch.warnings, rows_now)[:, BADQACC] > 0
-            upright = ~reset & task.sane(qpos, qvel, np) & task.upright(qpos, np)
+            upright = ~reset & physics.sane(qpos, qvel, np) & physics.upright(qpos, np)
             steps[live] += upright
             alive[live] = upright & (steps[live] < self.horizon[live])
             live = live[alive[live]]
         self.control += 1
+        if stepping.size:
+            self._task_step(stepping, steps[stepping] - before)
         return stepping
+
+    def _task_step(self, rows: np.ndarray, upright_steps: np.ndarray) -> None:
+        """The task's step for `rows` after their control step (`HopperEnv.step`'s, on numpy)."""
+        standing = self.alive[rows] | (self.steps[rows] >= self.horizon[rows])
+        qpos = self.batch.gather(self.batch.qpos, rows.tolist())
+        task = self.physics.task
+        state, reward = task.step(
+            self.physics,
+            _rows(self.task_state, rows),
+            qpos,
+            upright_steps,
+            standing,
+            self._uniforms(rows),
+            np,
+        )
+        for mine, new in zip(
+            jax.tree_util.tree_leaves(self.task_state), jax.tree_util.tree_leaves(state), strict=True
+        ):
+            mine[rows] = new
+        self.returns[rows] += reward
 
     def sense(self, stepped: np.ndarray) -> np.ndarray:
         """After `advance` (and anything watching it): the new observations of `stepped`, kept in their
         histories; returned."""
         self.batch.sense(stepped.tolist(), self.alive)
-        obs = observe(self.task, self.act[stepped], self.batch.gather(self.batch.sensors, stepped.tolist()))
+        obs = observe(
+            self.physics, self.act[stepped], self.batch.gather(self.batch.sensors, stepped.tolist())
+        )
         self.history[stepped] = np.concatenate([obs[:, None], self.history[stepped, :-1]], axis=1)
         return obs
 
 
+def _rows(tree: Any, rows: np.ndarray) -> Any:
+    return jax.tree_util.tree_map(lambda x: x[rows], tree)
+
+
 def run_episodes(
-    task: HopperTask,
+    physics: HopperPhysics,
     policy: NativePolicy,
     specs: list[EpisodeSpec],
     horizon_steps: int,
@@ -284,14 +335,14 @@ def run_episodes(
         raise ValueError("on_step watches one episode")
     if not specs:
         return []
-    run = Episodes(task, specs, horizon_steps)
+    run = Episodes(physics, specs, horizon_steps)
     batch, alive = run.batch, run.alive
     controller = np.array([s.controller for s in specs])
     every = np.array([s.every for s in specs])
     count = np.array([s.count for s in specs])
     everyone = range(run.n)
     records = [
-        [probe(task, batch.qpos[i], run.act[i], run.history[i, 0])] if every[i] else [] for i in everyone
+        [probe(physics, batch.qpos[i], run.act[i], run.history[i, 0])] if every[i] else [] for i in everyone
     ]
     if on_step is not None:
         alive[0] = on_step(batch.models[0], batch.datas[0])
@@ -300,7 +351,7 @@ def run_episodes(
         if deciding.size:
             sensed = run.sensed(deciding)
             action = _decide(
-                task,
+                physics,
                 policy,
                 controller[deciding],
                 run.act[deciding],
@@ -316,21 +367,21 @@ def run_episodes(
         obs = run.sense(stepping)
         for j in np.flatnonzero((every[stepping] > 0) & (run.control % np.maximum(every[stepping], 1) == 0)):
             i = stepping[j]
-            records[i].append(probe(task, batch.qpos[i], run.act[i], obs[j]))
+            records[i].append(probe(physics, batch.qpos[i], run.act[i], obs[j]))
             alive[i] &= len(records[i]) <= count[i]
     results: list[tuple[int, dict[str, np.ndarray] | None]] = []
     for i in everyone:
         if not every[i]:
             results.append((int(run.steps[i]), None))
             continue
-        final = probe(task, batch.qpos[i], run.act[i], run.history[i, 0])
+        final = probe(physics, batch.qpos[i], run.act[i], run.history[i, 0])
         trace = records[i] + [final] * (count[i] + 1 - len(records[i]))
         results.append((int(run.steps[i]), {k: np.stack([r[k] for r in trace]) for k in trace[0]}))
     return results
 
 
 def _decide(
-    task: HopperTask,
+    physics: HopperPhysics,
     policy: NativePolicy,
     controllers: np.ndarray,
     act: np.ndarray,
@@ -342,15 +393,15 @@ def _decide(
     """The actions of the episodes `rows` of `batch` deciding this control step (their controllers,
     rest lengths, holds and sensed observations), each by its own controller: the policy on what it
     senses, the LQR on the true state over its hold, or zero."""
-    action = np.zeros((len(rows), task.action_size))
+    action = np.zeros((len(rows), physics.action_size))
     by_policy = controllers == "policy"
     if by_policy.any():
         action[by_policy] = policy(sensed[by_policy])
     for j in np.flatnonzero(controllers == "lqr"):
         i = rows[j]
-        period_s = int(hold[j]) * task.action_repeat * task.dt
-        velocity = _lqr(task).native_velocity(batch.qpos[i], batch.qvel[i], act[j])
-        action[j] = task.action_for_target(act[j], act[j] + velocity * period_s)
+        period_s = int(hold[j]) * physics.action_repeat * physics.dt
+        velocity = _lqr(physics).native_velocity(batch.qpos[i], batch.qvel[i], act[j])
+        action[j] = physics.action_for_target(act[j], act[j] + velocity * period_s)
     return action
 
 
@@ -370,11 +421,11 @@ def _die_with_parent() -> None:
 
 def _init_worker(params: EnvParams) -> None:
     _die_with_parent()
-    _WORKER["task"] = HopperTask(params)
+    _WORKER["physics"] = HopperPhysics(params)
 
 
 def _run(args: tuple[NativePolicy, list[EpisodeSpec], int]) -> list[tuple[int, Any]]:
-    return run_episodes(_WORKER["task"], *args)
+    return run_episodes(_WORKER["physics"], *args)
 
 
 class NativeEvaluator:
@@ -386,6 +437,7 @@ class NativeEvaluator:
         self.env = env
         self.workers = workers or available_cores()
         self._starts = jax.jit(jax.vmap(env.reset))
+        self.episodes_done = 0  # read by a command's progress lines, from another thread
 
     @property
     def horizon_s(self) -> float:
@@ -429,6 +481,7 @@ class NativeEvaluator:
             for i in range(c * episodes)
         ]
         steps = np.array([s for s, _ in self._map(policy, specs)])
+        self.episodes_done += len(specs)
         return steps.reshape(c, episodes) * self.env.dt
 
     def trace(
@@ -451,5 +504,6 @@ class NativeEvaluator:
             for i in range(episodes)
         ]
         results = self._map(policy, specs)
+        self.episodes_done += len(specs)
         records = {k: np.stack([r[k] for _, r in results]) for k in results[0][1]}
         return np.array([s for s, _ in results]) * self.env.dt, records

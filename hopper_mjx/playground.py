@@ -37,14 +37,14 @@ import mujoco
 from mujoco import mjx
 
 from hopper_mjx import config as config_lib
-from hopper_mjx.env import ACTION_SIZE, MODEL_PATH, HopperEnv, HopperTask
+from hopper_mjx.env import ACTION_SIZE, MODEL_PATH, HopperEnv, HopperPhysics
 from hopper_mjx.env import State as HopperState
 
 ACTION_SCALE_M = 0.04
 """m of target offset per unit of action: the distance from the starting rest length to the upper end
 of the rest-length range (`assets/hopper.xml`), so that +-1 spans at least the shorter side."""
 
-CORE_FIELDS = ("target", "steps", "diverged", "conditions", "history", "rng")
+CORE_FIELDS = ("target", "steps", "diverged", "conditions", "history", "rng", "task")
 
 
 def default_config(task: str | dict[str, Any] | None = None) -> config_dict.ConfigDict:
@@ -52,7 +52,7 @@ def default_config(task: str | dict[str, Any] | None = None) -> config_dict.Conf
     `conditions` sections are used; default the paper's task), the action scale, and the control and
     simulation periods that follow from the task."""
     cfg = config_lib.given(task)
-    env = HopperTask(cfg.env)
+    env = HopperPhysics(cfg.env)
     return config_dict.ConfigDict(
         {
             "task": json.loads(config_lib.to_json(cfg)),
@@ -121,7 +121,7 @@ class TensegrityHopperStand(MjxEnv):
         conditions = jax.tree_util.tree_map(lambda x: x[0], ranges.ended_after_push(drawn, self.core.dt))
         core = self.core.reset(k_start, conditions)
         info = {name: getattr(core, name) for name in CORE_FIELDS}
-        info["start_history"] = core.history
+        info["start_history"], info["start_task"] = core.history, core.task
         zero = jnp.zeros((), jnp.float32)
         return State(core.data, core.obs, zero, zero, {"upright_steps": zero}, info)
 
@@ -142,6 +142,7 @@ class TensegrityHopperStand(MjxEnv):
             "conditions": new.conditions,
             "history": info["start_history"],
             "rng": new.rng,
+            "task": info["start_task"],
         }
         kept = {name: getattr(new, name) for name in CORE_FIELDS}
         next_info = dict(info)

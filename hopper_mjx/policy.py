@@ -1,7 +1,7 @@
 """A trained linear policy as a small, dependency-free file (numpy .npz) that anyone can load.
 
 The file holds W, the whitening mean and std, the action scale, the run's config and the task's
-interface (`HopperTask.interface`: observation order and axes, action meaning and limits, control
+interface (`HopperPhysics.interface`: observation order and axes, action meaning and limits, control
 rate) as JSON: enough to act without orbax, without the training code or in another simulator, and to
 know what task the policy was trained on; and `hopper_mjx_version`, the version that wrote it. Its
 `info` says where in its run it was taken (iteration, episodes, and `observations`: how many states

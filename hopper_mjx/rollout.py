@@ -90,12 +90,14 @@ def group_plan(n: int) -> tuple[tuple[int, ...], np.ndarray]:
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
 class RolloutStats:
-    """Per-rollout lengths in simulation steps (the return: +1 per upright step) and numerical-fault
-    flags, the simulation steps each device computed (the rows it stepped, in whole loops of chunk
-    steps: live episodes and the finished rows that fill their last group), and the statistics of the
-    states visited: per rollout from `rollout`, summed over the batch by `simulate`."""
+    """Per-rollout lengths in simulation steps, returns (the task's rewards summed: for standing, +1
+    per upright step, so the length) and numerical-fault flags, the simulation steps each device
+    computed (the rows it stepped, in whole loops of chunk steps: live episodes and the finished rows
+    that fill their last group), and the statistics of the states visited: per rollout from
+    `rollout`, summed over the batch by `simulate`."""
 
     length_steps: jax.Array
+    returns: jax.Array
     diverged: jax.Array
     computed_steps: jax.Array
     obs_count: jax.Array
@@ -114,7 +116,7 @@ def _run(
     probe: Callable[[State], Any] | None = None,
 ) -> tuple[State, tuple[jax.Array, jax.Array, jax.Array], jax.Array, Any]:
     """The one episode loop behind `rollout` and `record`: (final states, per-row observation count /
-    sum / sum of squares around `stats_centre`, steps computed, probe records or None).
+    sum / sum of squares around `stats_centre` / return, steps computed, probe records or None).
 
     Each pass of a `lax.while_loop` first sorts the rows so the live ones come first (compaction), then
     steps those, `loop_steps` control steps at a time, in groups (`group_plan`: 21 live rows run as
@@ -134,12 +136,13 @@ def _run(
 
     def advance(p, state, acc):
         def one(carry, _):
-            state, (count, total, total_sq) = carry
+            state, (count, total, total_sq, returns) = carry
             state = step(p, state)
             centred = state.obs - stats_centre
             use = (~state.done)[:, None] & jnp.all(jnp.isfinite(centred), axis=1, keepdims=True)
             centred = jnp.where(use, centred, 0.0)
-            return (state, (count + use[:, 0], total + centred, total_sq + centred**2)), None
+            acc = (count + use[:, 0], total + centred, total_sq + centred**2, returns + state.reward)
+            return (state, acc), None
 
         (state, acc), _ = jax.lax.scan(one, (state, acc), None, length=loop_steps)
         return state, acc
@@ -193,7 +196,8 @@ def _run(
         buf0 = jax.tree_util.tree_map(
             lambda x: jnp.zeros((padded, max_loops + 1, *x.shape[1:]), x.dtype).at[:, 0].set(x), first
         )
-    loop0 = (jnp.zeros((), jnp.int32), jnp.arange(padded), params, state0, (jnp.zeros(padded), zeros, zeros))
+    acc0 = (jnp.zeros(padded), zeros, zeros, jnp.zeros(padded))
+    loop0 = (jnp.zeros((), jnp.int32), jnp.arange(padded), params, state0, acc0)
     _, rows, _, state, acc, computed, buf = jax.lax.while_loop(
         cond, body, (*loop0, jnp.zeros((), jnp.int32), buf0)
     )
@@ -222,11 +226,12 @@ def rollout(
     """
     state0 = _start(env, rngs, conditions, valid)
     loops = max_control_steps // chunk
-    state, (count, total, total_sq), computed, _ = _run(
+    state, (count, total, total_sq, returns), computed, _ = _run(
         env, policy, params, state0, stats_centre, chunk, loops
     )
     return RolloutStats(
         length_steps=state.steps,
+        returns=returns,
         diverged=state.diverged,
         computed_steps=computed[None],
         obs_count=count,
@@ -300,6 +305,7 @@ def simulate(
     return dataclasses.replace(
         out,
         length_steps=out.length_steps[:n],
+        returns=out.returns[:n],
         diverged=out.diverged[:n],
         obs_count=count,
         obs_sum=total,
@@ -345,26 +351,27 @@ def record(
 def make_row_evaluator(
     env: HopperEnv, mesh: Mesh, policy: Policy, chunk: int = 100
 ) -> Callable[..., jax.Array]:
-    """A jitted `(params, rngs, conditions) -> episode lengths in simulation steps`: one episode per
-    row, acting with `policy(row's params, state)`, so rows may differ in anything the policy reads
-    from its parameters (weights, controller) and in their conditions."""
+    """A jitted `(params, rngs, conditions) -> (episode lengths in simulation steps, returns)`: one
+    episode per row, acting with `policy(row's params, state)`, so rows may differ in anything the
+    policy reads from its parameters (weights, controller) and in their conditions."""
     max_steps = control_steps(env.params.horizon_steps, env.action_repeat, chunk)
 
-    def evaluate(params, rngs: jax.Array, conditions: Conditions) -> jax.Array:
+    def evaluate(params, rngs: jax.Array, conditions: Conditions) -> tuple[jax.Array, jax.Array]:
         zero = jnp.zeros(env.observation_size)
-        return simulate(mesh, env, policy, params, rngs, conditions, zero, max_steps, chunk).length_steps
+        out = simulate(mesh, env, policy, params, rngs, conditions, zero, max_steps, chunk)
+        return out.length_steps, out.returns
 
     # Replicated result: every process of a multi-process run can read all episodes' lengths.
     return jax.jit(evaluate, out_shardings=NamedSharding(mesh, PartitionSpec()))
 
 
 def make_evaluator(env: HopperEnv, mesh: Mesh, chunk: int = 100) -> Callable[..., jax.Array]:
-    """A jitted `(policy, rng, conditions) -> episode lengths in simulation steps` for one
+    """A jitted `(policy, rng, conditions) -> (episode lengths in simulation steps, returns)` for one
     LinearPolicy: one episode per row of `conditions`, each from its own seeded start drawn from
     `rng`."""
     evaluate_rows = make_row_evaluator(env, mesh, lambda p, s: p(s.obs), chunk)
 
-    def evaluate(policy: LinearPolicy, rng: jax.Array, conditions: Conditions) -> jax.Array:
+    def evaluate(policy: LinearPolicy, rng: jax.Array, conditions: Conditions) -> tuple[jax.Array, jax.Array]:
         m = conditions.hold.shape[0]
         rows = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (m, *x.shape)), policy)
         return evaluate_rows(rows, jax.random.split(rng, m), conditions)

@@ -45,7 +45,7 @@ import orbax.checkpoint as ocp
 from hopper_mjx import config as config_lib
 from hopper_mjx import distributed, files, lock
 from hopper_mjx.config import TrainConfig, to_dict
-from hopper_mjx.env import HopperTask
+from hopper_mjx.env import HopperPhysics
 from hopper_mjx.plots import plot_learning_curve
 from hopper_mjx.policy import LinearPolicy, PolicyFileError, load_info, load_policy, save_policy
 
@@ -359,15 +359,17 @@ class RunFolder:
     def save_best(
         self,
         cfg: TrainConfig,
-        task: HopperTask,
+        task: HopperPhysics,
         best: LinearPolicy,
         score: float,
         taken_at: dict[str, Any] | None = None,
     ) -> None:
-        """`policy_best.npz`, its info the evaluation's mean episode length (s) and `taken_at` (the
-        iteration, episodes and observations of the state it was taken from)."""
+        """`policy_best.npz`, its info the evaluation's score (the task's `score`: for standing, the
+        mean episode length in s) and `taken_at` (the iteration, episodes and observations of the
+        state it was taken from)."""
         if self.primary:
-            info = {"eval/mean_length_s": float(score), **(taken_at or {})}
+            key = "eval/mean_length_s" if task.task.name == "stand" else "eval/mean_return"
+            info = {key: float(score), **(taken_at or {})}
             save_policy(self.path / "policy_best.npz", best, to_dict(cfg), info, task.interface())
 
     def _recorded_best_info(self, best: LinearPolicy) -> dict[str, Any]:
@@ -384,7 +386,7 @@ class RunFolder:
     def export(
         self,
         cfg: TrainConfig,
-        task: HopperTask,
+        task: HopperPhysics,
         final: LinearPolicy,
         info: dict[str, Any],
         best: LinearPolicy,

@@ -14,6 +14,7 @@ directions, it restricts the search to symmetric linear policies: still W x, wit
 from __future__ import annotations
 
 import itertools
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +35,8 @@ def _group() -> list[np.ndarray]:
 
 
 def representations(env: HopperEnv) -> tuple[np.ndarray, np.ndarray]:
-    """(P, Q): for each of the 8 symmetries, the 44x44 observation map and the 8x8 action map."""
+    """(P, Q): for each of the 8 symmetries, the observation map (44x44 for the body, plus the task's
+    observations) and the 8x8 action map."""
     m = env.mj_model
     local = np.stack([m.site(name).pos for name in NODE_SITES])
     bodies = [int(m.site(name).bodyid[0]) for name in NODE_SITES]
@@ -63,12 +65,22 @@ def representations(env: HopperEnv) -> tuple[np.ndarray, np.ndarray]:
         for block in (n_cables, n_cables + 3 * n_nodes):
             for i, j in enumerate(node_map):
                 p[block + 3 * j : block + 3 * j + 3, block + 3 * i : block + 3 * i + 3] = rot
+        _task_block(p, rot, env.task, n_cables + 6 * n_nodes)
         q = np.zeros((n_cables, n_cables))
         for c, c2 in enumerate(cable_map):
             q[c2, c] = 1.0
         p_all.append(p)
         q_all.append(q)
     return np.stack(p_all), np.stack(q_all)
+
+
+def _task_block(p: np.ndarray, rot: np.ndarray, task: Any, start: int) -> None:
+    """The task's observations in `p` from index `start`: unchanged by the symmetry (an apex, a
+    clock), except the (x, y) pairs its `vector_observations` name, which turn as the body's do."""
+    for k in range(task.observation_size):
+        p[start + k, start + k] = 1.0
+    for k in task.vector_observations:
+        p[start + k : start + k + 2, start + k : start + k + 2] = rot[:2, :2]
 
 
 def _cable_image(ends: list[tuple[int, int]], cable: int, node_map: list[int]) -> int:

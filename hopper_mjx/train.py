@@ -116,8 +116,9 @@ def _build(
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass
 class TrainState:
-    """Where a run stands between iterations: the ARS state, the best evaluated policy and its mean
-    episode length (s; -1 before the first evaluation). Checkpointed as one pytree."""
+    """Where a run stands between iterations: the ARS state, the best evaluated policy and its score
+    (the task's `score`: for standing, the mean episode length in s; -1 before the first
+    evaluation). Checkpointed as one pytree."""
 
     state: ARSState
     best: LinearPolicy
@@ -223,15 +224,20 @@ def iterate(
             "training/update_skipped": bool(m["update_skipped"]),
             "machine/sim_steps_computed": int(m["sim_steps_computed"]),
         }
+        if env.task.name != "stand":
+            row["training/mean_return"] = float(m["mean_return"])
         train_state = dataclasses.replace(train_state, state=state)
         last, new_best = it + 1 == cfg.iterations, False
         if (it + 1) % cfg.evaluation.every == 0 or last:
             policy, key, conditions = evaluation_inputs(state, it + 1)
-            lengths = np.asarray(evaluation.result()(policy, key, conditions))
+            lengths, returns = (np.asarray(x) for x in evaluation.result()(policy, key, conditions))
             row["eval/mean_length_s"] = float(lengths.mean() * env.dt)
             row["eval/success"] = float((lengths >= cfg.env.horizon_steps).mean())
-            if row["eval/mean_length_s"] > float(train_state.best_score):
-                best_score = ars.replicate(jnp.asarray(row["eval/mean_length_s"]))
+            if env.task.name != "stand":  # standing's return is its length: not repeated
+                row["eval/mean_return"] = float(returns.mean())
+            score = env.task.score(lengths, returns, env.dt)
+            if score > float(train_state.best_score):
+                best_score = ars.replicate(jnp.asarray(score))
                 train_state = dataclasses.replace(train_state, best=policy, best_score=best_score)
                 new_best = True
             solved_evals = solved_evals + 1 if row["eval/success"] >= config_lib.SOLVED_SUCCESS else 0

@@ -11,6 +11,11 @@ What would make the file's W mean something else in this run is an error naming 
 observation frame or action meaning, whitened statistics for an unwhitened policy (or the reverse), or
 an asymmetric W for a symmetric one. W is rescaled to the config's `policy.action_scale`, so the
 starting policy acts exactly as the file's.
+
+A policy of the body's observations alone (a standing policy) may start a task that observes more (the
+hop task's command): W reads nothing of the new observations at first, and their whitening statistics
+start at mean 0 and the task's own scale (`observation_scale`), as if seen in the file's states, so
+that a change of W on them moves the cables as much as a change on the body's observations does.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from hopper_mjx.config import ConfigError, TrainConfig
-from hopper_mjx.env import HopperEnv
+from hopper_mjx.env import OBS_SIZE, HopperEnv
 from hopper_mjx.policy import PolicyFileError, load_info, load_policy
 from hopper_mjx.symmetry import equivariant_projection
 
@@ -74,6 +79,17 @@ def read_start(cfg: TrainConfig, env: HopperEnv) -> Start | None:
             f"(info.observations, written by this version's training): start from a run's policy file"
         )
     weights = np.asarray(policy.weights, np.float64) * policy.action_scale / cfg.policy.action_scale
+    var = std**2
+    inputs, extra = weights.shape[1], env.observation_size - OBS_SIZE
+    if inputs == OBS_SIZE and extra > 0:
+        weights = np.pad(weights, ((0, 0), (0, extra)))
+        mean = np.pad(mean, (0, extra))
+        var = np.concatenate([var, env.task.observation_scale() ** 2])
+    elif inputs != env.observation_size:
+        raise ConfigError(
+            f"start_from: {path}'s policy reads {inputs} observations; this config's task "
+            f"({cfg.env.task.name}) gives {env.observation_size}"
+        )
     if cfg.policy.symmetric:
         projected = np.asarray(equivariant_projection(env)(jnp.asarray(weights, jnp.float32)))
         if not np.allclose(projected, weights, rtol=1e-4, atol=1e-4 * np.abs(weights).max()):
@@ -81,4 +97,4 @@ def read_start(cfg: TrainConfig, env: HopperEnv) -> Start | None:
                 f"start_from: {path}'s W does not respect the hopper's symmetry; this config has "
                 "policy.symmetric true"
             )
-    return Start(weights, mean, std**2, float(observations))
+    return Start(weights, mean, var, float(observations))

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import io
+import json
 import math
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -84,6 +86,10 @@ TINY = TrainConfig(
     evaluation=EvaluationConfig(every=2, episodes=2),
     runtime=RuntimeConfig(num_devices=1, chunk_control_steps=50, checkpoint_every=2),
 )
+
+STAND_REFERENCE = json.loads((Path(__file__).parent / "data" / "stand_reference.json").read_text())
+"""Fingerprints of `drop_run` and of `uninterrupted`'s metrics and policy, as recorded by the code
+before tasks existed: the standing task must reproduce them bit for bit."""
 
 SMALL_PARAMS = EnvParams(control_frequency_hz=100.0, horizon_steps=50, start_tilt_deg=0.0, start_ang_vel=0.0)
 
@@ -317,6 +323,19 @@ def take(tree: Any, row: int) -> Any:
 def checkpoint_steps(run: Path) -> list[int]:
     """The committed checkpoint steps of a run folder (orbax's temporary folders excluded)."""
     return sorted(int(p.name) for p in (run / "checkpoints").iterdir() if p.name.isdigit())
+
+
+def fingerprint(*parts: Any) -> str:
+    """SHA-256 of arrays (their dtype, shape and bytes) and JSON-able values, in order: equal only
+    when every bit is."""
+    digest = hashlib.sha256()
+    for part in parts:
+        if isinstance(part, np.ndarray | jax.Array):
+            a = np.ascontiguousarray(np.asarray(part))
+            digest.update(f"{a.dtype}{a.shape}".encode() + a.tobytes())
+        else:
+            digest.update(json.dumps(part, sort_keys=True).encode())
+    return digest.hexdigest()
 
 
 def learning_columns(rows: list[dict]) -> list[dict]:

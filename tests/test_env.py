@@ -17,15 +17,17 @@ from conftest import (
     HORIZON_LEFT,
     LIMIT_MARGIN_DEG,
     SMALL_PARAMS,
+    STAND_REFERENCE,
     STEPS,
     Run,
+    fingerprint,
     first_done,
     quat_mat,
     take,
     tilts_deg,
 )
 
-from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, EnvParams, HopperEnv, HopperTask
+from hopper_mjx.env import ACTION_SIZE, OBS_SIZE, EnvParams, HopperEnv, HopperPhysics
 
 DT = 1e-3  # s
 G = 9.81  # m/s^2
@@ -401,8 +403,8 @@ def test_heading_observation_does_not_change_when_the_whole_robot_turns(drop_run
         turned_qpos[qadr : qadr + 3] = turn @ qpos[qadr : qadr + 3]
         turned_qpos[qadr + 3 : qadr + 7] = _quat_mul(yaw_quat, qpos[qadr + 3 : qadr + 7])
         turned_qvel[vadr : vadr + 3] = turn @ qvel[vadr : vadr + 3]
-    heading = HopperTask(EnvParams(observation_frame="heading"))
-    world = HopperTask(EnvParams(observation_frame="world"))
+    heading = HopperPhysics(EnvParams(observation_frame="heading"))
+    world = HopperPhysics(EnvParams(observation_frame="world"))
     a, b = heading.observation(qpos, qvel, act, np), heading.observation(turned_qpos, turned_qvel, act, np)
     np.testing.assert_allclose(a, b, atol=1e-12)
     a, b = world.observation(qpos, qvel, act, np), world.observation(turned_qpos, turned_qvel, act, np)
@@ -417,3 +419,11 @@ def test_heading_observation_does_not_change_when_the_whole_robot_turns(drop_run
 def test_unknown_observation_frame_or_action_meaning_is_refused(key: str, value: str) -> None:
     with pytest.raises(ValueError, match=f"^{key}: 'velocity'|^{key}: 'body'"):
         EnvParams(**{key: value}).validate()
+
+
+def test_the_stand_task_is_unchanged_bit_for_bit(drop_run: Run) -> None:
+    """The shared drops (zero, slewing, sinusoidal and rocking actions) give the very bits they gave
+    before tasks existed: every state, observation, reward and flag of every control step."""
+    t = drop_run.traj
+    parts = (t.qpos, t.qvel, t.act, t.obs, t.done, t.steps, t.reward, t.diverged)
+    assert fingerprint(*parts) == STAND_REFERENCE["drop_run"]

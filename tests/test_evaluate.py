@@ -10,6 +10,8 @@ import csv
 import dataclasses
 import functools
 import json
+import time
+import types
 from pathlib import Path
 
 import imageio_ffmpeg
@@ -112,7 +114,7 @@ def test_zero_policy_falls_and_the_lqr_does_not(outputs) -> None:
 def test_hold_one_equals_plain_evaluation(evaluator: ev.Evaluator, outputs) -> None:
     """Deciding every step is the environment's own rate: the same lengths as the training evaluator's."""
     raw = json.loads((outputs[0] / "frequency.json").read_text())
-    plain = make_evaluator(evaluator.env, evaluator.mesh)(
+    plain, _ = make_evaluator(evaluator.env, evaluator.mesh)(
         _policy(),
         jax.random.PRNGKey(SEED),
         Conditions.nominal(evaluator.env.params.drop_height, EPISODES, np),
@@ -127,7 +129,7 @@ def test_hold_equals_an_environment_at_the_lower_rate(evaluator: ev.Evaluator, o
     raw = json.loads((outputs[0] / "frequency.json").read_text())
     assert raw["holds"] == list(HOLDS)
     slow = HopperEnv(dataclasses.replace(PARAMS, control_frequency_hz=500.0))
-    lengths = make_evaluator(slow, evaluator.mesh)(
+    lengths, _ = make_evaluator(slow, evaluator.mesh)(
         _policy(), jax.random.PRNGKey(SEED), Conditions.nominal(slow.params.drop_height, EPISODES, np)
     )
     held = raw["lengths_s"]["policy"][HOLDS.index(2)]
@@ -229,6 +231,23 @@ def test_cli_evaluate(outputs, tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert "--episodes" in capsys.readouterr().err
     assert cli.main([*args[:2], str(tmp_path / "missing.npz"), *args[3:]]) == 2
     assert "no such policy file" in capsys.readouterr().err
+
+
+def test_evaluate_says_what_it_is_doing_while_its_batches_run(capsys: pytest.CaptureFixture[str]) -> None:
+    """Between the compile line and the table, a line every period: first that the first batch is
+    compiling and running, then the episodes this experiment finished; none once it is over."""
+    evaluator = types.SimpleNamespace(episodes_done=7)  # finished by an earlier experiment
+    with cli._progress_lines("heights", evaluator, every_s=0.05):
+        time.sleep(0.3)
+        evaluator.episodes_done += 40
+        time.sleep(0.3)
+    time.sleep(0.2)
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) >= 4
+    assert all(line.startswith("hopper-mjx: heights: ") for line in lines)
+    assert lines[0].endswith(" s, compiling and running its first batch")
+    assert lines[-1].endswith(" s, 40 episodes finished")
+    assert capsys.readouterr().err == ""
 
 
 @pytest.mark.parametrize("state", ["missing", "empty", "foreign", "run"])

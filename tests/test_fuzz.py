@@ -102,6 +102,7 @@ _PLAUSIBLE = {
     "runtime.num_devices": st.sampled_from([1, 2, 3, "all"]),
     "env.control_frequency_hz": st.sampled_from([1000.0, 500, 250.0, 100.0, 300.0, 2000.0, 1.0, 0.01]),
     "env.horizon_steps": st.integers(1, 30000),
+    "env.task.name": st.sampled_from(["stand", "hop", "jump"]),
     "env.leg_tilt_limit_deg": st.floats(0.0, 90.0),
     "env.frame_tilt_limit_deg": st.floats(0.0, 90.0),
     "env.start_tilt_deg": st.floats(0.0, 90.0),
@@ -434,7 +435,7 @@ OVERRIDE_KEYS = st.one_of(
 @st.composite
 def section_override(draw, section: str) -> dict:
     """An override of a whole nested object (`"env": {...}`), with plausible values."""
-    names = [p[1] for p in LEAVES if p[0] == section]
+    names = [p[1] for p in LEAVES if p[0] == section and len(p) == 2]
     chosen = draw(st.lists(st.sampled_from(names), max_size=len(names), unique=True))
     return {name: draw(PLAUSIBLE[(section, name)]) for name in chosen}
 
@@ -620,5 +621,6 @@ def test_largest_accepted_config_traces():
     new_state, metrics = jax.eval_shape(ars.iteration, state)
     assert new_state.episodes.dtype == np.int32 and metrics["sim_steps"].dtype == np.int32
     conditions = Conditions.nominal(cfg.env.drop_height, cfg.evaluation.episodes, np)
-    lengths = jax.eval_shape(evaluate, ars.policy(state), jax.random.PRNGKey(cfg.seed + 1), conditions)
-    assert lengths.shape == (1,)
+    key = jax.random.PRNGKey(cfg.seed + 1)
+    lengths, returns = jax.eval_shape(evaluate, ars.policy(state), key, conditions)
+    assert lengths.shape == returns.shape == (1,)

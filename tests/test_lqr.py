@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from hopper_mjx.conditions import Conditions
-from hopper_mjx.env import HopperEnv, HopperTask, load_model
+from hopper_mjx.env import HopperEnv, HopperPhysics, load_model
 from hopper_mjx.lqr import LQRController, design_lqr, free_joints, rollout_native, standing_equilibrium
 
 
@@ -62,7 +62,7 @@ def test_lqr_keeps_the_hopper_standing_for_the_full_horizon(
     qpos, qvel = _perturbed_stance(model, seed=7, rate=0.2)
     act = model.key("drop").act
     # Without control the same start falls within a second, so the perturbation is a real test.
-    task = HopperTask()
+    task = HopperPhysics()
     assert rollout_native(task, None, qpos, qvel, act, horizon_steps=2000) < 1000
     assert rollout_native(task, controller, qpos, qvel, act, horizon_steps=20000) == 20000
 

@@ -18,7 +18,7 @@ from hopper_mjx import evaluate as ev
 from hopper_mjx import native
 from hopper_mjx.conditions import NO_END_STEP, Conditions
 from hopper_mjx.config import from_dict
-from hopper_mjx.env import EnvParams, HopperEnv, HopperTask
+from hopper_mjx.env import EnvParams, HopperEnv, HopperPhysics
 from hopper_mjx.policy import LinearPolicy, load_policy
 
 PAPER_POLICY = Path(__file__).resolve().parent.parent / "policies" / "paper.npz"
@@ -84,7 +84,7 @@ def test_episodes_run_together_are_the_episodes_run_alone() -> None:
     bit, what it gives that episode alone: rows do not leak into each other as others end."""
     loaded, raw = load_policy(PAPER_POLICY)
     params = dataclasses.replace(from_dict(raw).env, horizon_steps=2500)
-    task = HopperTask(params)
+    task = HopperPhysics(params)
     c = Conditions.nominal(params.drop_height, 6, np)
     fields = {
         "hold": [1, 3, 1, 2, 1, 1],
@@ -197,7 +197,7 @@ def _running(pid: int) -> bool:
 def test_an_episode_that_ends_within_a_control_step_ends_there() -> None:
     """At 200 Hz (5 simulation steps a control step) the last live episode may fall between two
     decisions: the control step stops there, as it does while others are still alive."""
-    task = HopperTask(EnvParams(control_frequency_hz=200.0, horizon_steps=3000))
+    task = HopperPhysics(EnvParams(control_frequency_hz=200.0, horizon_steps=3000))
     zero = native.NativePolicy.of(LinearPolicy.zero())
     qpos, qvel = task.start(jax.random.PRNGKey(0), Conditions.nominal(1.0, None, np))
     spec = native.EpisodeSpec(

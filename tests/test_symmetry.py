@@ -9,7 +9,7 @@ import jax
 import numpy as np
 import pytest
 
-from hopper_mjx.env import EnvParams, HopperTask
+from hopper_mjx.env import EnvParams, HopperPhysics
 from hopper_mjx.policy import LinearPolicy, load_policy
 from hopper_mjx.symmetry import equivariant_projection, representations, symmetric_statistics
 
@@ -17,8 +17,8 @@ SHIPPED = Path(__file__).parent.parent / "policies" / "paper.npz"
 
 
 @pytest.fixture(scope="module")
-def task() -> HopperTask:
-    return HopperTask(EnvParams())
+def task() -> HopperPhysics:
+    return HopperPhysics(EnvParams())
 
 
 @pytest.fixture(scope="module")

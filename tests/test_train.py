@@ -11,7 +11,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from conftest import TINY, learning_columns
+from conftest import STAND_REFERENCE, TINY, fingerprint, learning_columns
 from mujoco import mjx
 
 import hopper_mjx
@@ -19,7 +19,7 @@ from hopper_mjx import cli, ppo
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import MOVED_KEYS, TrainConfig, from_dict, to_dict
 from hopper_mjx.config import load as load_config
-from hopper_mjx.env import HopperEnv, HopperTask
+from hopper_mjx.env import HopperEnv, HopperPhysics
 from hopper_mjx.plots import plot_learning_curve
 from hopper_mjx.policy import LinearPolicy, load_info, load_policy, save_policy
 from hopper_mjx.run_folder import RENAMED_METRICS, RunFolder, read_metrics
@@ -222,8 +222,8 @@ def test_short_hopper_run_beats_the_zero_policy(tmp_path):
     env, _, evaluate = build(cfg)
     policy, _ = load_policy(tmp_path / "policy_final.npz")
     key, starts = jax.random.PRNGKey(99), Conditions.nominal(cfg.env.drop_height, 10, np)
-    learned = float(np.mean(evaluate(policy, key, starts))) * env.dt
-    zero = float(np.mean(evaluate(LinearPolicy.zero(), key, starts))) * env.dt
+    learned = float(np.mean(evaluate(policy, key, starts)[0])) * env.dt
+    zero = float(np.mean(evaluate(LinearPolicy.zero(), key, starts)[0])) * env.dt
     assert learned >= 1.4 * zero, (learned, zero)
 
 
@@ -234,7 +234,7 @@ def test_the_rollout_solver_settings_reach_the_rollouts_only():
     part, and stay close."""
     ars_cfg = dataclasses.replace(TINY.ars, rollout_solver_tolerance=1e-5, rollout_solver_ls_iterations=2)
     env, ars, _ = build(dataclasses.replace(TINY, ars=ars_cfg))
-    written = HopperTask(TINY.env).mj_model.opt
+    written = HopperPhysics(TINY.env).mj_model.opt
     solver = lambda e: (float(e.model.opt.tolerance), e.model.opt.ls_iterations)  # noqa: E731
     assert solver(env) == (np.float32(written.tolerance), written.ls_iterations)
     assert solver(ars.env) == (np.float32(1e-5), 2)
@@ -342,7 +342,7 @@ def test_run_folder_round_trips_metrics_checkpoints_and_policies(tmp_path):
     step, restored = RunFolder(tmp_path / "run").restore(start(ars, TINY.seed))
     assert step == 2
     np.testing.assert_array_equal(restored.state.weights, progress.state.weights)
-    env = HopperTask(TINY.env)
+    env = HopperPhysics(TINY.env)
     for finished in (False, True):
         run.export(TINY, env, ars.policy(restored.state), {"finished": finished}, restored.best, 1.5)
         assert run.is_finished() == finished
@@ -430,3 +430,12 @@ def test_the_version_is_pyprojects_and_every_policy_file_records_it(uninterrupte
     for path in sorted((root / "policies").glob("*.npz")):
         with np.load(path) as fields:
             assert re.fullmatch(r"[0-9]+\.[0-9]+\.[0-9]+", str(fields["hopper_mjx_version"])), path
+
+
+def test_standing_training_is_unchanged_bit_for_bit(uninterrupted) -> None:
+    """ARS now maximises the task's summed rewards; for standing that sum is the episode length, so
+    the shared run's metrics and its policy are the bits they were when ARS read the length itself."""
+    out, rows = uninterrupted
+    policy, _ = load_policy(out / "policy_final.npz")
+    mean, weights = np.asarray(policy.mean), np.asarray(policy.weights)
+    assert fingerprint(learning_columns(rows), weights, mean) == STAND_REFERENCE["tiny_training"]

@@ -60,6 +60,7 @@ class Evaluator:
         self.lqr = design_lqr(env.mj_model)
         self._lengths = make_row_evaluator(env, mesh, self.act, chunk)
         self._traces: dict[tuple[int, int], Any] = {}
+        self.episodes_done = 0  # read by a command's progress lines, from another thread
 
     @functools.cached_property
     def _lengths_varying_parameters(self) -> Any:
@@ -100,8 +101,9 @@ class Evaluator:
         vary = rows.scales_parameters()
         args = (self.rows(policy, controller, c * episodes), rngs, rows)
         lengths = self._lengths_varying_parameters if vary else self._lengths
-        steps = self._stored("lengths", lengths, (vary,), *args)(*args)
-        return np.asarray(steps).reshape(c, episodes) * self.env.dt
+        steps = np.asarray(self._stored("lengths", lengths, (vary,), *args)(*args)[0])
+        self.episodes_done += c * episodes
+        return steps.reshape(c, episodes) * self.env.dt
 
     def trace(
         self,
@@ -127,7 +129,9 @@ class Evaluator:
         rngs = jax.random.split(jax.random.PRNGKey(seed), episodes)
         args = (self.rows(policy, "policy", episodes), rngs, conditions)
         steps, records = self._stored("trace", self._traces[key], key, *args)(*args)
-        return np.asarray(steps) * self.env.dt, {k: np.asarray(v) for k, v in records.items()}
+        records = {k: np.asarray(v) for k, v in records.items()}
+        self.episodes_done += episodes
+        return np.asarray(steps) * self.env.dt, records
 
     def _stored(self, name: str, function: Any, variant: tuple[Any, ...], *args: Any) -> Any:
         """`function` (one of this evaluator's jitted programs, `variant` saying which) for `args`'
