@@ -21,7 +21,7 @@ import time
 import mujoco
 import numpy as np
 
-from hopper_mjx.env import EnvParams, HopperTask
+from hopper_mjx.env import EnvParams, HopperPhysics
 from hopper_mjx.lqr import design_lqr, free_joints, rollout_native, standing_equilibrium
 
 AUTHORS_MAX = 0.0824745  # the starting rest length: the authors' motors could only shorten
@@ -65,7 +65,7 @@ def main() -> None:
     rows += [(f"drop {h:g} m, {r:g} rad/s", h, r) for h, r in DROPS]
     table = {}
     for rest_max, op in COLUMNS:
-        task = HopperTask(EnvParams(rest_length_max=rest_max))
+        task = HopperPhysics(EnvParams(rest_length_max=rest_max))
         model = task.mj_model
         act0 = model.key("drop").act.copy()
         controller = None if op is None else design_lqr(model, op)

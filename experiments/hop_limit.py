@@ -61,7 +61,7 @@ import matplotlib.pyplot as plt
 from hopper_mjx import cli
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import from_dict
-from hopper_mjx.env import HopperEnv, HopperTask, State, quat_to_mat
+from hopper_mjx.env import HopperEnv, HopperPhysics, State, quat_to_mat
 from hopper_mjx.native import Episodes, EpisodeSpec, NativePolicy
 from hopper_mjx.policy import LinearPolicy, load_policy
 from hopper_mjx.report import provenance_here
@@ -115,7 +115,7 @@ class Protocol:
         )
 
 
-def channels(task: HopperTask) -> tuple[list[str], np.ndarray]:
+def channels(task: HopperPhysics) -> tuple[list[str], np.ndarray]:
     """The symmetric channels and their (channels, 8) map onto the cables, from the tendons' sites:
     a cable from the foot n4 is a bottom cable, one from the leg's top n5 a top cable."""
     cables = task.interface()["action"]["cables"]
@@ -135,7 +135,7 @@ class Measures:
     """Heights, tensions and elastic energy of a state, from `assets/hopper.xml`'s numbers; written
     once for numpy (a batch of rows) and jax.numpy (one row under vmap)."""
 
-    def __init__(self, task: HopperTask):
+    def __init__(self, task: HopperPhysics):
         m = task.mj_model
         frame, leg = task.frame_body, m.body("leg").id
         self.frame_qadr, self.leg_qadr = task.frame_qadr, task.leg_qadr
