@@ -116,19 +116,8 @@ class Protocol:
 
 
 def channels(task: HopperPhysics) -> tuple[list[str], np.ndarray]:
-    """The symmetric channels and their (channels, 8) map onto the cables, from the tendons' sites:
-    a cable from the foot n4 is a bottom cable, one from the leg's top n5 a top cable."""
-    cables = task.interface()["action"]["cables"]
-    names = ["bottom cables (from n4)", "top cables (from n5)"]
-    mix = np.zeros((2, len(cables)))
-    for j, sites in enumerate(cables.values()):
-        if "n4" in sites:
-            mix[0, j] = 1.0
-        elif "n5" in sites:
-            mix[1, j] = 1.0
-    if not np.all(mix.sum(0) == 1.0):
-        raise SystemExit(f"a cable is neither a bottom nor a top cable: {cables}")
-    return names, mix
+    """The symmetric channels and their (channels, 8) map onto the cables."""
+    return ["bottom cables (from n4)", "top cables (from n5)"], task.bottom_and_top_cables()
 
 
 class Measures:

@@ -341,6 +341,15 @@ class HopperPhysics:
             rel, vel = rel @ unturn.T, vel @ unturn.T
         return xp.concatenate([act, rel.ravel(), vel.ravel()])
 
+    def bottom_and_top_cables(self) -> np.ndarray:
+        """(2, 8) masks of the cables from the foot n4 (bottom) and from the leg's top n5 (top), read
+        from the tendons' sites: the two symmetric channels of a vertical bounce or hop."""
+        cables = self.interface()["action"]["cables"].values()
+        mix = np.array([[end in sites for sites in cables] for end in ("n4", "n5")], float)
+        if not np.all(mix.sum(0) == 1.0):
+            raise ValueError(f"a cable is neither a bottom nor a top cable: {list(cables)}")
+        return mix
+
     def foot(self, qpos: jax.Array, xp: Any = jnp) -> jax.Array:
         """World position of the foot node (n4), the centre of its cap, for states `qpos` (leading
         axes); its clearance above the floor is z - `foot_radius`."""

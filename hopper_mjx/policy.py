@@ -26,6 +26,7 @@ import numpy as np
 
 from hopper_mjx import __version__, files
 from hopper_mjx.env import ACTION_SIZE, OBS_SIZE
+from hopper_mjx.tasks import observation_count
 
 FORMAT_VERSION = 2
 FORMAT_1_ENV = {"observation_frame": "world", "action_meaning": "change"}
@@ -49,9 +50,10 @@ class LinearPolicy:
         return self.action_scale * (self.weights @ ((obs - self.mean) / self.std))
 
     @classmethod
-    def zero(cls, action_scale: float = 0.01) -> LinearPolicy:
+    def zero(cls, action_scale: float = 0.01, observations: int = OBS_SIZE) -> LinearPolicy:
         """The do-nothing policy: the reference every learned policy must beat."""
-        return cls(jnp.zeros((ACTION_SIZE, OBS_SIZE)), jnp.zeros(OBS_SIZE), jnp.ones(OBS_SIZE), action_scale)
+        n = observations
+        return cls(jnp.zeros((ACTION_SIZE, n)), jnp.zeros(n), jnp.ones(n), action_scale)
 
 
 def save_policy(
@@ -106,6 +108,17 @@ def load_info(path: str | Path) -> dict[str, Any]:
     return _json_object(path, fields, "info") if "info" in fields else {}
 
 
+def _task_observations(config: dict[str, Any]) -> int:
+    """The observations the stored config's task adds after the body's (none for standing, as in a
+    file written before tasks existed)."""
+    env = config.get("env")
+    task = env.get("task") if isinstance(env, dict) else None
+    if not isinstance(task, dict):
+        return 0
+    phase = task.get("phase_hz", 0.0)
+    return observation_count(str(task.get("name", "stand")), phase if isinstance(phase, int | float) else 0.0)
+
+
 def load_policy(path: str | Path) -> tuple[LinearPolicy, dict[str, Any]]:
     """Read a policy file; returns the policy and the config it was trained with."""
     path = Path(path)
@@ -116,17 +129,18 @@ def load_policy(path: str | Path) -> tuple[LinearPolicy, dict[str, Any]]:
     weights, mean, std = fields["weights"], fields["mean"], fields["std"]
     if any(a.dtype.kind not in "fiu" for a in (weights, mean, std, fields["action_scale"])):
         raise PolicyFileError(f"{path}: W, mean, std and action_scale must be numbers")
-    if weights.shape != (ACTION_SIZE, OBS_SIZE) or mean.shape != (OBS_SIZE,) or std.shape != (OBS_SIZE,):
+    config = _json_object(path, fields, "config")
+    n = OBS_SIZE + _task_observations(config)
+    if weights.shape != (ACTION_SIZE, n) or mean.shape != (n,) or std.shape != (n,):
         raise PolicyFileError(
-            f"{path}: shapes W{weights.shape}, mean{mean.shape}, std{std.shape} do not match this "
-            f"environment's W({ACTION_SIZE}, {OBS_SIZE}), mean({OBS_SIZE},), std({OBS_SIZE},)"
+            f"{path}: shapes W{weights.shape}, mean{mean.shape}, std{std.shape} do not match its "
+            f"task's W({ACTION_SIZE}, {n}), mean({n},), std({n},)"
         )
     if not (np.all(np.isfinite(weights)) and np.all(np.isfinite(mean)) and np.all(std > 0)):
         raise PolicyFileError(f"{path}: non-finite weights or mean, or a std that is not positive")
     scale = fields["action_scale"]
     if scale.shape != () or not np.isfinite(scale) or scale <= 0:
         raise PolicyFileError(f"{path}: action_scale must be one positive number, got {scale!r}")
-    config = _json_object(path, fields, "config")
     version = fields.get("format_version", np.int64(1))
     if version.shape == () and version.dtype.kind in "iu" and int(version) < 2:
         env = config.get("env", {})

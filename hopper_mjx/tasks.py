@@ -57,6 +57,8 @@ class TaskParams:
     flight_clearance_m: float = 0.002
     phase_hz: float = 0.0
     settle_s: float = 1.0
+    clock_whitening_m: float = 0.002
+    start_drive_m: float = 0.0
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad field."""
@@ -74,12 +76,19 @@ class TaskParams:
             "flight_clearance_m": 0.0 < self.flight_clearance_m < 0.1,
             "phase_hz": 0.0 <= self.phase_hz <= 100.0,
             "settle_s": 0.0 <= self.settle_s <= 60.0,
+            "clock_whitening_m": 0.0 < self.clock_whitening_m < 1.0,
+            "start_drive_m": 0.0 <= self.start_drive_m < 0.1,
         }
         for name, ok in checks.items():
             if not (ok and math.isfinite(getattr(self, name))):
                 raise ValueError(f"{name}: value {getattr(self, name)!r} is out of range")
         if self.name == "hop" and self.apex_m[1] <= 0.0 and self.stand_share < 1.0:
             raise ValueError("apex_m: a hop task needs a positive apex to command")
+
+
+def observation_count(name: str, phase_hz: float) -> int:
+    """How many observations task `name` adds after the body's 44 (a policy file's shapes)."""
+    return 0 if name == "stand" else 3 + (2 if phase_hz > 0.0 else 0)
 
 
 class StandTask:
@@ -113,6 +122,9 @@ class StandTask:
 
     def observation_scale(self) -> np.ndarray:
         return np.zeros(0)
+
+    def starting_weights(self, physics: Any, action_scale: float) -> np.ndarray:
+        return np.zeros((len(physics.act0), 0))
 
     def score(self, lengths: np.ndarray, returns: np.ndarray, dt: float) -> float:
         """What training keeps its best policy by, from an evaluation's episode lengths (simulation
@@ -149,7 +161,7 @@ class HopTask:
 
     def __init__(self, params: TaskParams, control_dt: float):
         self.params, self.control_dt = params, control_dt
-        self.observation_size = 3 + (2 if params.phase_hz > 0.0 else 0)
+        self.observation_size = observation_count(params.name, params.phase_hz)
         self.settle_steps = round(params.settle_s / control_dt)
 
     def draw(self, u: Any, xp: Any = jnp) -> Any:
@@ -179,10 +191,11 @@ class HopTask:
     def observation(self, state: TaskState, xp: Any = jnp) -> Any:
         """The command (zero until it is in force), then (with `phase_hz`) the commanded apex times cos
         and sin of its clock."""
-        command = xp.where((state.since >= 0)[..., None], state.command, 0.0).astype(xp.float32)
+        in_force = (state.since >= 0) & (state.hops >= 0)
+        command = xp.where(in_force[..., None], state.command, 0.0).astype(xp.float32)
         if self.params.phase_hz <= 0.0:
             return command
-        angle = (2.0 * math.pi * self.params.phase_hz * self.control_dt) * xp.maximum(state.since, 0)
+        angle = (2.0 * math.pi * self.params.phase_hz * self.control_dt) * xp.where(in_force, state.since, 0)
         apex = command[..., 0]
         phase = xp.stack([apex * xp.cos(angle), apex * xp.sin(angle)], axis=-1).astype(xp.float32)
         return xp.concatenate([command, phase], axis=-1)
@@ -237,11 +250,30 @@ class HopTask:
         return new, reward.astype(xp.float32)
 
     def observation_scale(self) -> np.ndarray:
-        """The size of each of its observations (the largest commanded apex and distance), which a
-        policy that starts from a standing one whitens them by (`hopper_mjx.warm_start`)."""
+        """What a policy that starts from a standing one whitens these observations by
+        (`hopper_mjx.warm_start`): the largest commanded apex and distance, and `clock_whitening_m`
+        for the clock. A hop needs a drive the size of the stance's own corrections (measured: the
+        robust stance plus a 15 mm, 4 Hz drive of the bottom against the top cables hops 13 mm, 15
+        times in 4.5 s, and stands; a 10 mm drive lifts the foot 1.8 mm), so ARS's perturbations of
+        W on the clock must reach that size for a hop to be found and paid at all."""
         p = self.params
         apex, distance = max(p.apex_m[1], 1e-3), max(p.distance_m[1], p.distance_tolerance_m)
-        return np.array([apex, distance, distance, apex, apex][: self.observation_size])
+        clock = p.clock_whitening_m
+        return np.array([apex, distance, distance, clock, clock][: self.observation_size])
+
+    def starting_weights(self, physics: Any, action_scale: float) -> np.ndarray:
+        """W's columns on these observations for a run that starts from a standing policy: zero, or
+        with `start_drive_m` and a clock, the bottom cables driven against the top ones by the
+        clock's sine, `start_drive_m` back and forth at the middle of the apex range (the limit
+        study's hop is such a pumping of the two channels, and a drive of 15 mm at 4 Hz on the
+        robust stance hops; ARS then tunes it and everything else)."""
+        p = self.params
+        weights = np.zeros((len(physics.act0), self.observation_size))
+        if p.phase_hz > 0.0 and p.start_drive_m > 0.0:
+            bottom, top = physics.bottom_and_top_cables()
+            apex = 0.5 * (p.apex_m[0] + p.apex_m[1])
+            weights[:, 4] = (bottom - top) * p.start_drive_m * p.clock_whitening_m / (action_scale * apex)
+        return weights
 
     def score(self, lengths: np.ndarray, returns: np.ndarray, dt: float) -> float:
         """What training keeps its best policy by: the mean return."""

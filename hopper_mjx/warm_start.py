@@ -13,7 +13,8 @@ an asymmetric W for a symmetric one. W is rescaled to the config's `policy.actio
 starting policy acts exactly as the file's.
 
 A policy of the body's observations alone (a standing policy) may start a task that observes more (the
-hop task's command): W reads nothing of the new observations at first, and their whitening statistics
+hop task's command): W reads the new observations as the task starts it (`starting_weights`: nothing,
+or the hop task's starting drive), and their whitening statistics
 start at mean 0 and the task's own scale (`observation_scale`), as if seen in the file's states, so
 that a change of W on them moves the cables as much as a change on the body's observations does.
 """
@@ -82,7 +83,8 @@ def read_start(cfg: TrainConfig, env: HopperEnv) -> Start | None:
     var = std**2
     inputs, extra = weights.shape[1], env.observation_size - OBS_SIZE
     if inputs == OBS_SIZE and extra > 0:
-        weights = np.pad(weights, ((0, 0), (0, extra)))
+        start = env.task.starting_weights(env, cfg.policy.action_scale)
+        weights = np.concatenate([weights, start], axis=1)
         mean = np.pad(mean, (0, extra))
         var = np.concatenate([var, env.task.observation_scale() ** 2])
     elif inputs != env.observation_size:

@@ -140,8 +140,8 @@ policy, config = load_policy(run / "policy_final.npz")
 env, _, evaluate = build(cfg)
 conditions = Conditions.nominal(cfg.env.drop_height, EVAL_EPISODES, np)
 key = jax.random.PRNGKey(7)
-learned = np.asarray(evaluate(policy, key, conditions)) * env.dt
-zero = np.asarray(evaluate(LinearPolicy.zero(), key, conditions)) * env.dt
+learned = np.asarray(evaluate(policy, key, conditions)[0]) * env.dt  # (lengths, returns)
+zero = np.asarray(evaluate(LinearPolicy.zero(), key, conditions)[0]) * env.dt
 print(f"learned: {learned.mean():.2f} s mean, zero policy: {zero.mean():.2f} s mean")
 """,
     ),

@@ -474,7 +474,7 @@ POLICY_CASES = {
     "truncated": "not a readable policy file",
     "not_a_policy": "not a readable policy file",
     "missing_std": "missing fields ['std']",
-    "wrong_weight_shape": "do not match this environment's W(8, 44)",
+    "wrong_weight_shape": "do not match its task's W(8, 44)",
     "other_observation_size": "shapes W(8, 40), mean(40,), std(40,) do not match",
     "non_finite_weights": "non-finite weights",
     "zero_std": "std that is not positive",

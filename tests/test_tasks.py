@@ -18,8 +18,12 @@ from hopper_mjx import cli, native
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import ConfigError, TrainConfig, from_dict, to_dict
 from hopper_mjx.env import OBS_SIZE, EnvParams, HopperEnv, HopperPhysics
+from hopper_mjx.policy import LinearPolicy, PolicyFileError, load_policy, save_policy
 from hopper_mjx.symmetry import representations
 from hopper_mjx.tasks import HopTask, TaskParams
+from hopper_mjx.warm_start import read_start
+
+ROOT = Path(__file__).resolve().parent.parent
 
 HOP = TaskParams(name="hop", apex_m=(0.03, 0.03), distance_m=(0.02, 0.02), settle_s=0.0, phase_hz=4.0)
 GO_EAST = np.array([[0.5, 0.0, 0.0, 0.0]])  # uniforms of the command: move, apex and distance as set, +x
@@ -186,3 +190,33 @@ def test_the_native_engine_runs_the_same_hop_task(hop_env: HopperEnv, hop_fns) -
     assert max(mjx_reward) > 10.0 * 2  # a paid hop (a control step's survival reward is 10)
     assert int(state.task.hops) == int(episode.task_state.hops[0]) >= 1
     assert np.abs(np.array(mjx_obs)[:, -2:]).max() > 0.01  # the clock drove the cables
+
+
+def test_a_hop_run_starts_from_a_standing_policy_with_the_tasks_drive(tmp_path: Path) -> None:
+    """`start_from` a standing policy (44 observations) into the hop task: W on the body is the
+    file's (rescaled to the config's action scale), the clock's sine drives the bottom cables against
+    the top ones by `start_drive_m` at the middle of the apex range, and the new observations are
+    whitened by the task's own scale. A policy file of the hop task reads back with its 49 inputs and
+    is refused where its stored task disagrees with its shapes."""
+    hop = dataclasses.replace(HOP, start_drive_m=0.015)
+    cfg = dataclasses.replace(
+        TrainConfig(), env=EnvParams(task=hop), start_from=str(ROOT / "policies" / "robust.npz")
+    )
+    cfg = dataclasses.replace(cfg, policy=dataclasses.replace(cfg.policy, action_scale=0.02))
+    env = HopperEnv(cfg.env)
+    start = read_start(cfg, env)
+    robust, _ = load_policy(ROOT / "policies" / "robust.npz")
+    assert start.weights.shape == (8, OBS_SIZE + 5)
+    np.testing.assert_allclose(start.weights[:, :OBS_SIZE], np.asarray(robust.weights) * 0.5, rtol=1e-6)
+    bottom, top = env.bottom_and_top_cables()
+    drive = start.weights[:, -1] * cfg.policy.action_scale * 0.03 / hop.clock_whitening_m
+    np.testing.assert_allclose(drive, 0.015 * (bottom - top))
+    assert np.all(start.weights[:, OBS_SIZE:-1] == 0.0)
+    np.testing.assert_allclose(start.var[OBS_SIZE:], env.task.observation_scale() ** 2)
+    path = tmp_path / "hop.npz"
+    policy = LinearPolicy(jnp.asarray(start.weights), jnp.asarray(start.mean), jnp.sqrt(start.var), 0.02)
+    save_policy(path, policy, to_dict(cfg), {}, env.interface())
+    assert load_policy(path)[0].weights.shape == (8, OBS_SIZE + 5)
+    save_policy(path, policy, to_dict(TrainConfig()), {}, env.interface())
+    with pytest.raises(PolicyFileError, match="do not match its task's W"):
+        load_policy(path)

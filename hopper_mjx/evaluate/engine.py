@@ -83,7 +83,11 @@ class Evaluator:
         action scale, since that is a static field: any mix of rows shares one compile."""
         if controller not in CONTROLLERS:
             raise ValueError(f"controller must be one of {CONTROLLERS}, got {controller!r}")
-        linear = policy if controller == "policy" else LinearPolicy.zero(policy.action_scale)
+        linear = (
+            policy
+            if controller == "policy"
+            else LinearPolicy.zero(policy.action_scale, policy.weights.shape[1])
+        )
         return Controller(
             policy=jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n, *x.shape)), linear),
             use_lqr=jnp.full(n, controller == "lqr"),
