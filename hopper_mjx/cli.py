@@ -243,8 +243,10 @@ def _print_table(rows: list[dict]) -> None:
 
 
 COLD_EVALUATOR = "about 30-60 s on a 2-core CPU"
-"""How long the first compile of an evaluation batch takes (measured: the 2-core machine of the docs'
-timings, empty cache); each experiment's batch size compiles once and is kept in the cache."""
+"""How long the first compile of an evaluation batch takes; each experiment's batch size compiles once
+and is kept in the cache. Measured on the 2-core machine of the docs' timings (2026-12-22, 4d1d151,
+`--episodes 2 --controllers policy`, an empty cache, then the same command warm): heights 63 s cold
+against 20 s warm, frequency 49 s against 11 s, so 38-43 s of tracing and compiling."""
 
 
 def _evaluation_message(name: str, engine: str, evaluator: Any) -> str:
