@@ -132,10 +132,9 @@ class Progress:
         self.longest = max(self.longest, row["training/max_length_s"])
         it, total = row["iteration"], cfg.iterations
         if "eval/mean_length_s" in row:
-            paid = f", return {row['eval/mean_return']:.0f}" if "eval/mean_return" in row else ""
-            self.evaluation = (
-                f" | eval (it {it}) {row['eval/mean_length_s']:.2f}s, {row['eval/success']:.0%} stand{paid}"
-            )
+            returned = f", return {row['eval/mean_return']:.0f}" if "eval/mean_return" in row else ""
+            length, success = row["eval/mean_length_s"], row["eval/success"]
+            self.evaluation = f" | eval (it {it}) {length:.2f}s, {success:.0%} stand{returned}"
         now = time.perf_counter()
         bar = "#" * int(20 * it / total)
         text = (

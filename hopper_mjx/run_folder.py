@@ -368,8 +368,7 @@ class RunFolder:
         mean episode length in s) and `taken_at` (the iteration, episodes and observations of the
         state it was taken from)."""
         if self.primary:
-            key = "eval/mean_length_s" if task.task.name == "stand" else "eval/mean_return"
-            info = {key: float(score), **(taken_at or {})}
+            info = {task.task.score_key: float(score), **(taken_at or {})}
             save_policy(self.path / "policy_best.npz", best, to_dict(cfg), info, task.interface())
 
     def _recorded_best_info(self, best: LinearPolicy) -> dict[str, Any]:

@@ -6,7 +6,8 @@ environment class per task over a shared base:
 - observations of its own after the body's 44 (the command, and features the command drives),
 - the reward of each control step, whose sum over an episode is the return ARS maximises,
 - what it remembers between control steps (`TaskState`: the command, the hop in progress),
-- how an evaluation scores a policy (`score`).
+- how an evaluation scores a policy (`score`, logged and stored in the best policy's file as
+  `score_key`).
 Both tasks end an episode the same way (past a tilt limit, on the floor or in flight; diverged; at
 the horizon), so a hop task's episode is the standing task's episode with more asked of it.
 
@@ -95,6 +96,7 @@ class StandTask:
     """The paper's task: stand for the horizon. +1 per upright simulation step; nothing else."""
 
     name = "stand"
+    score_key = "eval/mean_length_s"
     observation_size = 0
     draws = 0
     vector_observations: tuple[int, ...] = ()
@@ -156,6 +158,7 @@ class HopTask:
     """Hops on command (module docstring)."""
 
     name = "hop"
+    score_key = "eval/mean_return"
     draws = 4
     vector_observations: tuple[int, ...] = (1,)  # the displacement command (x, y) turns with the robot
 
@@ -201,7 +204,7 @@ class HopTask:
         return xp.concatenate([command, phase], axis=-1)
 
     def landing(self, physics: Any, state: TaskState, qpos: Any, xp: Any = jnp) -> tuple[Any, Any, Any, Any]:
-        """At a state `qpos` after a control step: (the foot's clearance, whether the state ends a
+        """At a state `qpos` after a control step: (the foot's position, whether the state ends a
         flight, the landing's displacement in the command's axes, the hop's accuracy in [0, 1])."""
         p = self.params
         foot = physics.foot(qpos, xp)
@@ -214,7 +217,7 @@ class HopTask:
         apex_err = (state.apex - asked) / (p.apex_tolerance * xp.maximum(asked, 1e-6))
         landing_err = xp.linalg.norm(moved - state.command[..., 1:], axis=-1) / p.distance_tolerance_m
         accuracy = xp.where(asked > 0.0, xp.exp(-(apex_err**2) - landing_err**2), 0.0)
-        return clear, lands, moved, accuracy
+        return foot, lands, moved, accuracy
 
     def step(
         self,
@@ -230,7 +233,8 @@ class HopTask:
         upright simulation steps, `standing` if within the tilt limits (and sane) there; `u`: the
         uniforms of the next command, used if the foot lands. Only a hop that lands standing pays."""
         p = self.params
-        clear, lands, _, accuracy = self.landing(physics, state, qpos, xp)
+        foot, lands, _, accuracy = self.landing(physics, state, qpos, xp)
+        clear = foot[..., 2] - physics.foot_radius
         paid = lands & standing & (state.hops >= 0)
         reward = upright_steps.astype(xp.float32) + xp.where(paid, p.hop_reward * accuracy, 0.0)
         takes_off = ~state.airborne & (clear > p.flight_clearance_m) & (state.since >= 0)
@@ -239,9 +243,7 @@ class HopTask:
         new = TaskState(
             command=xp.where(lands[..., None], self.draw(u, xp), state.command),
             since=xp.where(lands, restart, state.since + 1).astype(xp.int32),
-            origin=xp.where(lands[..., None], physics.foot(qpos, xp)[..., :2], state.origin).astype(
-                xp.float32
-            ),
+            origin=xp.where(lands[..., None], foot[..., :2], state.origin).astype(xp.float32),
             heading=xp.where(lands, physics.yaw(qpos, xp), state.heading).astype(xp.float32),
             airborne=(state.airborne & ~lands) | takes_off,
             apex=xp.where(takes_off, clear, in_flight).astype(xp.float32),
@@ -264,15 +266,15 @@ class HopTask:
     def starting_weights(self, physics: Any, action_scale: float) -> np.ndarray:
         """W's columns on these observations for a run that starts from a standing policy: zero, or
         with `start_drive_m` and a clock, the bottom cables driven against the top ones by the
-        clock's sine, `start_drive_m` back and forth at the middle of the apex range (the limit
-        study's hop is such a pumping of the two channels, and a drive of 15 mm at 4 Hz on the
-        robust stance hops; ARS then tunes it and everything else)."""
+        clock's sine (the last observation), `start_drive_m` back and forth at the middle of the
+        apex range (the limit study's hop is such a pumping of the two channels, and a drive of
+        15 mm at 4 Hz on the robust stance hops; ARS then tunes it and everything else)."""
         p = self.params
         weights = np.zeros((len(physics.act0), self.observation_size))
         if p.phase_hz > 0.0 and p.start_drive_m > 0.0:
             bottom, top = physics.bottom_and_top_cables()
             apex = 0.5 * (p.apex_m[0] + p.apex_m[1])
-            weights[:, 4] = (bottom - top) * p.start_drive_m * p.clock_whitening_m / (action_scale * apex)
+            weights[:, -1] = (bottom - top) * p.start_drive_m * p.clock_whitening_m / (action_scale * apex)
         return weights
 
     def score(self, lengths: np.ndarray, returns: np.ndarray, dt: float) -> float:

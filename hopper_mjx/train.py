@@ -224,7 +224,7 @@ def iterate(
             "training/update_skipped": bool(m["update_skipped"]),
             "machine/sim_steps_computed": int(m["sim_steps_computed"]),
         }
-        if env.task.name != "stand":
+        if env.task.name != "stand":  # standing's return is its length: not repeated
             row["training/mean_return"] = float(m["mean_return"])
         train_state = dataclasses.replace(train_state, state=state)
         last, new_best = it + 1 == cfg.iterations, False
@@ -233,9 +233,8 @@ def iterate(
             lengths, returns = (np.asarray(x) for x in evaluation.result()(policy, key, conditions))
             row["eval/mean_length_s"] = float(lengths.mean() * env.dt)
             row["eval/success"] = float((lengths >= cfg.env.horizon_steps).mean())
-            if env.task.name != "stand":  # standing's return is its length: not repeated
-                row["eval/mean_return"] = float(returns.mean())
             score = env.task.score(lengths, returns, env.dt)
+            row[env.task.score_key] = score  # standing's is its mean length, the same number again
             if score > float(train_state.best_score):
                 best_score = ars.replicate(jnp.asarray(score))
                 train_state = dataclasses.replace(train_state, best=policy, best_score=best_score)
