@@ -295,12 +295,20 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
     from hopper_mjx import evaluate as ev
 
     out = Path(args.out)
-    names = list(ev.EXPERIMENTS) if args.experiment == "all" else [args.experiment]
+    task = env_params.task.name
+    names = [n for n, e in ev.EXPERIMENTS.items() if e.task in (None, task)]
     if args.experiment != "all":
+        names = [args.experiment]
         try:
             ev.check_controllers(args.experiment, args.controllers)
         except ValueError as err:
             raise UsageError(f"--controllers: {err}") from None
+        needs = ev.EXPERIMENTS[args.experiment].task
+        if needs not in (None, task):
+            raise UsageError(
+                f"--experiment {args.experiment}: needs a policy of the {needs} task; "
+                f"{args.policy} is of the {task} task"
+            )
     for name in names:
         experiment = ev.EXPERIMENTS[name]
         horizon = args.horizon_steps or experiment.horizon_steps or env_params.horizon_steps

@@ -68,7 +68,10 @@ class Conditions:
     observation the policy reads: `position_noise_m` to the rest lengths and node positions,
     `velocity_noise_m_s` to the node velocities; `latency_steps` delays that observation by whole
     control steps (up to MAX_LATENCY_STEPS). The episode ends at simulation step `end_step` as it
-    would at the horizon, if that comes first (training's `ConditionRanges.stop_after_push_s`)."""
+    would at the horizon, if that comes first (training's `ConditionRanges.stop_after_push_s`).
+    `command` (3,) holds a hop task's every command fixed for the episode (apex m, then dx dy m in
+    the heading axes, as `hopper_mjx.tasks.HopTask` reads them): an evaluation's cell; a NaN entry
+    is drawn by the task from its ranges, as training draws every command."""
 
     drop_height: Any
     perturbation_scale: Any
@@ -86,6 +89,7 @@ class Conditions:
     velocity_noise_m_s: Any
     latency_steps: Any
     end_step: Any
+    command: Any
 
     @classmethod
     def nominal(cls, drop_height: float, n: int | None = None, xp: Any = jnp) -> Conditions:
@@ -107,6 +111,7 @@ class Conditions:
             velocity_noise_m_s=full(0.0, xp.float32),
             latency_steps=full(0, xp.int32),
             end_step=full(NO_END_STEP, xp.int32),
+            command=full(math.nan, xp.float32, (3,)),
         )
 
     @classmethod
@@ -364,6 +369,7 @@ class ConditionRanges:
             velocity_noise_m_s=uniform(self.velocity_noise_m_s),
             latency_steps=integers(self.latency_steps),
             end_step=jnp.full((n,), NO_END_STEP, jnp.int32),
+            command=jnp.full((n, 3), jnp.nan, jnp.float32),
         )
         # Drawn last, so that the keys of every other draw are those of configs without a focus.
         focused = jax.random.bernoulli(next(keys), self.drop_height_focus_probability, (n,))

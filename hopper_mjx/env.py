@@ -507,7 +507,7 @@ class HopperEnv(HopperPhysics):
         if jax.dtypes.issubdtype(noise_rng.dtype, jax.dtypes.prng_key):  # a typed key: keep its raw bits,
             noise_rng = jax.random.key_data(noise_rng)  # so that a State stays a tree of plain arrays
         zero = jnp.zeros((), jnp.float32)
-        task = self.task.init(self, qpos, self._uniforms(jax.random.fold_in(rng, 2)))
+        task = self.task.init(self, qpos, self._uniforms(jax.random.fold_in(rng, 2)), c.command)
         return State(
             data=data,
             obs=self._policy_input(self._sensed(history, c, k_noise), task),
@@ -577,7 +577,9 @@ class HopperEnv(HopperPhysics):
         rng, key = jax.random.split(state.rng)
         standing = alive | (steps >= jnp.minimum(self.params.horizon_steps, c.end_step))
         uniforms = self._uniforms(jax.random.fold_in(key, 1))
-        task, reward = self.task.step(self, state.task, data.qpos, steps - state.steps, standing, uniforms)
+        task, reward = self.task.step(
+            self, state.task, data.qpos, steps - state.steps, standing, uniforms, c.command
+        )
         new = State(
             data=data,
             obs=self._policy_input(self._sensed(history, c, key), task),

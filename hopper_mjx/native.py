@@ -222,7 +222,9 @@ class Episodes:
         draws = physics.task.draws
         self.commands = [np.random.default_rng((s.noise_seed, 1)) for s in specs] if draws else []
         qpos = self.batch.gather(self.batch.qpos, everyone)
-        self.task_state = physics.task.init(physics, qpos, self._uniforms(np.arange(self.n)), np)
+        self.task_state = physics.task.init(
+            physics, qpos, self._uniforms(np.arange(self.n)), self.rows.command, np
+        )
 
     def _uniforms(self, rows: np.ndarray) -> np.ndarray:
         """The uniforms of the next commands of `rows` (none for standing)."""
@@ -296,6 +298,7 @@ class Episodes:
             upright_steps,
             standing,
             self._uniforms(rows),
+            self.rows.command[rows],
             np,
         )
         for mine, new in zip(
@@ -331,10 +334,40 @@ def run_episodes(
     `on_step(model, data)` (a viewer, a recorder; one episode only) sees the state after every control
     step, the start included; returning False ends the episode there.
     """
-    if on_step is not None and len(specs) != 1:
-        raise ValueError("on_step watches one episode")
     if not specs:
         return []
+    run, records = _play(physics, policy, specs, horizon_steps, on_step)
+    results: list[tuple[int, dict[str, np.ndarray] | None]] = []
+    for i in range(run.n):
+        if not specs[i].every:
+            results.append((int(run.steps[i]), None))
+            continue
+        final = probe(physics, run.batch.qpos[i], run.act[i], run.history[i, 0])
+        trace = records[i] + [final] * (specs[i].count + 1 - len(records[i]))
+        results.append((int(run.steps[i]), {k: np.stack([r[k] for r in trace]) for k in trace[0]}))
+    return results
+
+
+def final_task(
+    physics: HopperPhysics, policy: NativePolicy, specs: list[EpisodeSpec], horizon_steps: int
+) -> list[tuple[int, Any]]:
+    """(simulation steps upright, the task's state at the end) of each episode, as `run_episodes`."""
+    if not specs:
+        return []
+    run, _ = _play(physics, policy, specs, horizon_steps, None)
+    return [(int(run.steps[i]), _rows(run.task_state, np.array(i))) for i in range(run.n)]
+
+
+def _play(
+    physics: HopperPhysics,
+    policy: NativePolicy,
+    specs: list[EpisodeSpec],
+    horizon_steps: int,
+    on_step: Callable[[mujoco.MjModel, mujoco.MjData], bool] | None,
+) -> tuple[Episodes, list[list[dict[str, np.ndarray]]]]:
+    """The episodes of `specs` run to their ends (`run_episodes`), with the records traced so far."""
+    if on_step is not None and len(specs) != 1:
+        raise ValueError("on_step watches one episode")
     run = Episodes(physics, specs, horizon_steps)
     batch, alive = run.batch, run.alive
     controller = np.array([s.controller for s in specs])
@@ -369,15 +402,7 @@ def run_episodes(
             i = stepping[j]
             records[i].append(probe(physics, batch.qpos[i], run.act[i], obs[j]))
             alive[i] &= len(records[i]) <= count[i]
-    results: list[tuple[int, dict[str, np.ndarray] | None]] = []
-    for i in everyone:
-        if not every[i]:
-            results.append((int(run.steps[i]), None))
-            continue
-        final = probe(physics, batch.qpos[i], run.act[i], run.history[i, 0])
-        trace = records[i] + [final] * (count[i] + 1 - len(records[i]))
-        results.append((int(run.steps[i]), {k: np.stack([r[k] for r in trace]) for k in trace[0]}))
-    return results
+    return run, records
 
 
 def _decide(
@@ -424,8 +449,9 @@ def _init_worker(params: EnvParams) -> None:
     _WORKER["physics"] = HopperPhysics(params)
 
 
-def _run(args: tuple[NativePolicy, list[EpisodeSpec], int]) -> list[tuple[int, Any]]:
-    return run_episodes(_WORKER["physics"], *args)
+def _run(args: tuple[Callable[..., list[tuple[int, Any]]], NativePolicy, list[EpisodeSpec], int]) -> Any:
+    play, *rest = args
+    return play(_WORKER["physics"], *rest)
 
 
 class NativeEvaluator:
@@ -448,16 +474,19 @@ class NativeEvaluator:
         state = self._starts(rngs, conditions)
         return np.asarray(state.data.qpos, np.float64), np.asarray(state.data.qvel, np.float64)
 
-    def _map(self, policy: LinearPolicy, specs: list[EpisodeSpec]) -> list[tuple[int, Any]]:
-        """`run_episodes` of `specs`, in order, dealt round-robin into one batch per worker, so that
-        each worker gets a share of every condition. One batch each was faster than two (measured:
-        1.3-1.4x, 20 episodes per condition): a batch's numpy work per control step is shared by more
-        episodes, and the share of a worker whose episodes end early is small."""
+    def _map(
+        self, policy: LinearPolicy, specs: list[EpisodeSpec], play: Callable[..., Any] = run_episodes
+    ) -> list[tuple[int, Any]]:
+        """`play` (`run_episodes` or `final_task`) of `specs`, in order, dealt round-robin into one
+        batch per worker, so that each worker gets a share of every condition. One batch each was
+        faster than two (measured: 1.3-1.4x, 20 episodes per condition): a batch's numpy work per
+        control step is shared by more episodes, and the share of a worker whose episodes end early
+        is small."""
         native, horizon = NativePolicy.of(policy), self.env.params.horizon_steps
         if self.workers == 1:
-            return run_episodes(self.env, native, specs, horizon)
+            return play(self.env, native, specs, horizon)
         batches = min(len(specs), self.workers)
-        jobs = [(native, specs[b::batches], horizon) for b in range(batches)]
+        jobs = [(play, native, specs[b::batches], horizon) for b in range(batches)]
         context = multiprocessing.get_context("spawn")
         with concurrent.futures.ProcessPoolExecutor(
             self.workers, mp_context=context, initializer=_init_worker, initargs=(self.env.params,)
@@ -483,6 +512,26 @@ class NativeEvaluator:
         steps = np.array([s for s, _ in self._map(policy, specs)])
         self.episodes_done += len(specs)
         return steps.reshape(c, episodes) * self.env.dt
+
+    def final_task(
+        self, policy: LinearPolicy, conditions: Conditions, episodes: int, seed: int
+    ) -> tuple[np.ndarray, Any]:
+        """As `Evaluator.final_task`: lengths (s) and the task's state at each episode's end, leaves
+        of shape (condition, episode, ...), from the seeds the MJX evaluator uses."""
+        c = len(conditions.hold)
+        rngs = np.tile(np.asarray(jax.random.split(jax.random.PRNGKey(seed), episodes)), (c, 1))
+        rows = conditions.per_episode(episodes)
+        qpos, qvel = self.starts(rngs, rows)
+        specs = [
+            EpisodeSpec(qpos[i], qvel[i], "policy", rows.row(i), noise_seed=seed * 1_000_003 + i)
+            for i in range(c * episodes)
+        ]
+        results = self._map(policy, specs, final_task)
+        self.episodes_done += len(specs)
+        task = jax.tree_util.tree_map(
+            lambda *x: np.stack(x).reshape(c, episodes, *np.shape(x[0])), *(t for _, t in results)
+        )
+        return np.array([s for s, _ in results]).reshape(c, episodes) * self.env.dt, task
 
     def trace(
         self,

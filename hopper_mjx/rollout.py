@@ -331,8 +331,6 @@ def record(
     every state. The loop stops once every row has ended, leaving later records zero; a row that ended
     before the others repeats its final state.
     """
-    n = rngs.shape[0]
-    padded = pad_to(n, mesh.devices.size)
 
     def local(p, r, c, v):
         state0 = _start(env, r, c, v)
@@ -340,12 +338,41 @@ def record(
         state, _, _, records = _run(env, policy, p, state0, zero, every, count, probe)
         return state.steps, records
 
+    return _per_row(mesh, local, params, rngs, conditions)
+
+
+def final(
+    mesh: Mesh,
+    env: HopperEnv,
+    policy: Policy,
+    params,
+    rngs: jax.Array,
+    conditions: Conditions,
+    keep: Callable[[State], Any],
+    chunk: int,
+) -> tuple[jax.Array, Any]:
+    """Episodes as in `simulate`, to their ends: (lengths, `keep(final state)` of each row), for what
+    an episode accumulates in its state (the hop task's log of hops) rather than what it passes
+    through."""
+    loops = control_steps(env.params.horizon_steps, env.action_repeat, chunk) // chunk
+
+    def local(p, r, c, v):
+        state0 = _start(env, r, c, v)
+        state, *_ = _run(env, policy, p, state0, jnp.zeros(env.observation_size), chunk, loops)
+        return state.steps, jax.vmap(keep)(state)
+
+    return _per_row(mesh, local, params, rngs, conditions)
+
+
+def _per_row(mesh: Mesh, local: Callable[..., Any], params, rngs: jax.Array, conditions: Conditions) -> Any:
+    """`local(params, rngs, conditions, valid)` of rows split over the mesh (padded to a multiple of
+    its devices, the padding dropped from every output)."""
+    n = rngs.shape[0]
+    padded = pad_to(n, mesh.devices.size)
     batch = PartitionSpec(mesh.axis_names[0])
-    sharded = jax.shard_map(
-        local, mesh=mesh, in_specs=(batch,) * 4, out_specs=(batch, batch), check_vma=False
-    )
-    lengths, records = sharded(*_pad_rows((params, rngs, conditions), padded), jnp.arange(padded) < n)
-    return lengths[:n], jax.tree_util.tree_map(lambda x: x[:n], records)
+    sharded = jax.shard_map(local, mesh=mesh, in_specs=(batch,) * 4, out_specs=batch, check_vma=False)
+    out = sharded(*_pad_rows((params, rngs, conditions), padded), jnp.arange(padded) < n)
+    return jax.tree_util.tree_map(lambda x: x[:n], out)
 
 
 def make_row_evaluator(

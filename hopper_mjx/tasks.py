@@ -42,6 +42,10 @@ import numpy as np
 
 TASK_NAMES = ("stand", "hop")
 
+LOGGED_HOPS = 10
+"""How many of an episode's commanded hops `TaskState.log` keeps: the evaluation's 10-hop sequences
+(`hopper_mjx.evaluate.hopping`) are measured from it, in both engines."""
+
 
 @dataclasses.dataclass(frozen=True)
 class TaskParams:
@@ -104,7 +108,7 @@ class StandTask:
     def __init__(self, params: TaskParams, control_dt: float):
         self.params = params
 
-    def init(self, physics: Any, qpos: Any, u: Any, xp: Any = jnp) -> tuple[()]:
+    def init(self, physics: Any, qpos: Any, u: Any, commanded: Any, xp: Any = jnp) -> tuple[()]:
         return ()
 
     def observation(self, state: tuple[()], xp: Any = jnp) -> Any:
@@ -118,6 +122,7 @@ class StandTask:
         upright_steps: Any,
         standing: Any,
         u: Any,
+        commanded: Any,
         xp: Any = jnp,
     ) -> tuple[tuple[()], Any]:
         return state, upright_steps.astype(xp.float32)
@@ -143,7 +148,9 @@ class TaskState:
     """The hop task's memory of one episode: the command in force (apex m, displacement x y m in the
     heading axes at `heading`), control steps since it was given (negative while the landed drop
     settles), the foot's xy then (`origin`), whether the foot is in flight and its highest clearance
-    so far, and the hops landed (-1 until the drop has landed: that flight was not asked for)."""
+    so far, the hops landed (-1 until the drop has landed: that flight was not asked for), control
+    steps since the episode began, and the first LOGGED_HOPS commanded hops: (apex m, landing
+    displacement x y m in the command's axes, the control step of the touchdown), zero until landed."""
 
     command: Any
     since: Any
@@ -152,6 +159,8 @@ class TaskState:
     airborne: Any
     apex: Any
     hops: Any
+    control: Any
+    log: Any
 
 
 class HopTask:
@@ -167,28 +176,32 @@ class HopTask:
         self.observation_size = observation_count(params.name, params.phase_hz)
         self.settle_steps = round(params.settle_s / control_dt)
 
-    def draw(self, u: Any, xp: Any = jnp) -> Any:
+    def draw(self, u: Any, commanded: Any, xp: Any = jnp) -> Any:
         """A command (apex, dx, dy) from `draws` uniforms in [0, 1): whether to stand, the apex, the
-        distance and the direction. JAX or numpy draws the uniforms; this maps them the same way."""
+        distance and the direction. JAX or numpy draws the uniforms; this maps them the same way.
+        Each entry `commanded` holds (`Conditions.command`, not NaN) replaces the drawn one."""
         p = self.params
         apex = p.apex_m[0] + u[..., 1] * (p.apex_m[1] - p.apex_m[0])
         distance = p.distance_m[0] + u[..., 2] * (p.distance_m[1] - p.distance_m[0])
         angle = 2.0 * math.pi * u[..., 3]
         move = u[..., 0] >= p.stand_share
         command = [apex, distance * xp.cos(angle), distance * xp.sin(angle)]
-        return xp.stack([xp.where(move, c, 0.0) for c in command], axis=-1).astype(xp.float32)
+        drawn = xp.stack([xp.where(move, c, 0.0) for c in command], axis=-1)
+        return xp.where(xp.isnan(commanded), drawn, commanded).astype(xp.float32)
 
-    def init(self, physics: Any, qpos: Any, u: Any, xp: Any = jnp) -> TaskState:
+    def init(self, physics: Any, qpos: Any, u: Any, commanded: Any, xp: Any = jnp) -> TaskState:
         """Airborne from the start: the drop is the episode's first flight, and pays nothing."""
         shape = qpos.shape[:-1]
         return TaskState(
-            command=self.draw(u, xp),
+            command=self.draw(u, commanded, xp),
             since=xp.zeros(shape, xp.int32),
             origin=physics.foot(qpos, xp)[..., :2].astype(xp.float32),
             heading=physics.yaw(qpos, xp).astype(xp.float32),
             airborne=xp.ones(shape, bool),
             apex=xp.zeros(shape, xp.float32),
             hops=-xp.ones(shape, xp.int32),
+            control=xp.zeros(shape, xp.int32),
+            log=xp.zeros((*shape, LOGGED_HOPS, 4), xp.float32),
         )
 
     def observation(self, state: TaskState, xp: Any = jnp) -> Any:
@@ -227,27 +240,34 @@ class HopTask:
         upright_steps: Any,
         standing: Any,
         u: Any,
+        commanded: Any,
         xp: Any = jnp,
     ) -> tuple[TaskState, Any]:
         """The state and reward after a control step that ended at `qpos` with `upright_steps`
-        upright simulation steps, `standing` if within the tilt limits (and sane) there; `u`: the
-        uniforms of the next command, used if the foot lands. Only a hop that lands standing pays."""
+        upright simulation steps, `standing` if within the tilt limits (and sane) there; `u` and
+        `commanded`: the next command's (`draw`), used if the foot lands. Only a hop that lands
+        standing pays."""
         p = self.params
-        foot, lands, _, accuracy = self.landing(physics, state, qpos, xp)
+        foot, lands, moved, accuracy = self.landing(physics, state, qpos, xp)
         clear = foot[..., 2] - physics.foot_radius
         paid = lands & standing & (state.hops >= 0)
         reward = upright_steps.astype(xp.float32) + xp.where(paid, p.hop_reward * accuracy, 0.0)
         takes_off = ~state.airborne & (clear > p.flight_clearance_m) & (state.since >= 0)
         in_flight = xp.where(state.airborne, xp.maximum(state.apex, clear), 0.0)
         restart = xp.where(state.hops < 0, -self.settle_steps, 0)  # the drop's landing settles first
+        control = state.control + 1
+        hop = xp.concatenate([in_flight[..., None], moved, control[..., None].astype(moved.dtype)], axis=-1)
+        logged = (xp.arange(LOGGED_HOPS) == state.hops[..., None]) & lands[..., None]
         new = TaskState(
-            command=xp.where(lands[..., None], self.draw(u, xp), state.command),
+            command=xp.where(lands[..., None], self.draw(u, commanded, xp), state.command),
             since=xp.where(lands, restart, state.since + 1).astype(xp.int32),
             origin=xp.where(lands[..., None], foot[..., :2], state.origin).astype(xp.float32),
             heading=xp.where(lands, physics.yaw(qpos, xp), state.heading).astype(xp.float32),
             airborne=(state.airborne & ~lands) | takes_off,
             apex=xp.where(takes_off, clear, in_flight).astype(xp.float32),
             hops=(state.hops + lands).astype(xp.int32),
+            control=control.astype(xp.int32),
+            log=xp.where(logged[..., None], hop[..., None, :], state.log).astype(xp.float32),
         )
         return new, reward.astype(xp.float32)
 

@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 
 HOP = TaskParams(name="hop", apex_m=(0.03, 0.03), distance_m=(0.02, 0.02), settle_s=0.0, phase_hz=4.0)
 GO_EAST = np.array([[0.5, 0.0, 0.0, 0.0]])  # uniforms of the command: move, apex and distance as set, +x
+DRAWN = np.full((1, 3), np.nan)  # no command held fixed (`Conditions.command`): the task draws each
 
 
 def _state_at(physics: HopperPhysics, clearance: float, x: float, yaw: float) -> np.ndarray:
@@ -59,7 +60,7 @@ def test_a_scripted_hop_is_measured_and_paid_as_the_task_says(yaw_deg: float) ->
         rise = np.sin(np.linspace(0.0, np.pi, 41)[1:]) * apex  # up to the apex and back to the floor
         path += [(h, ahead + 0.02 * (k + 1) / len(rise)) for k, h in enumerate(rise)]
         ahead += 0.02
-    state = task.init(physics, _state_at(physics, 0.5, 0.0, yaw)[None], GO_EAST, np)
+    state = task.init(physics, _state_at(physics, 0.5, 0.0, yaw)[None], GO_EAST, DRAWN, np)
     rewards, apexes, moved = [], [], []
     for clearance, along in path:
         qpos = _state_at(physics, clearance, 0.0, yaw)
@@ -69,7 +70,8 @@ def test_a_scripted_hop_is_measured_and_paid_as_the_task_says(yaw_deg: float) ->
         if lands[0]:
             apexes.append(float(state.apex[0]))
             moved.append(shift[0])
-        state, reward = task.step(physics, state, qpos[None], np.array([1]), np.array([True]), GO_EAST, np)
+        upright, standing = np.array([1]), np.array([True])
+        state, reward = task.step(physics, state, qpos[None], upright, standing, GO_EAST, DRAWN, np)
         rewards.append(float(reward[0]))
     paid = [r - 1.0 for r in rewards if r != 1.0]
     assert len(apexes) == 3  # the drop and the two hops; the third flight stayed on the floor
@@ -77,6 +79,9 @@ def test_a_scripted_hop_is_measured_and_paid_as_the_task_says(yaw_deg: float) ->
     np.testing.assert_allclose(moved[1:], [[0.02, 0.0], [0.02, 0.0]], atol=1e-9)
     np.testing.assert_allclose(paid, [HOP.hop_reward, HOP.hop_reward * math.exp(-1.0)], rtol=1e-5)
     assert int(state.hops[0]) == 2
+    log = state.log[0]  # the commanded hops, as the evaluation reads them: apex, landing, touchdown step
+    np.testing.assert_allclose(log[:2, :3], [[0.030, 0.02, 0.0], [0.033, 0.02, 0.0]], atol=1e-6)
+    assert 0 < log[0, 3] < log[1, 3] and np.all(log[2:] == 0)
 
 
 @pytest.fixture(scope="module")
@@ -220,3 +225,32 @@ def test_a_hop_run_starts_from_a_standing_policy_with_the_tasks_drive(tmp_path: 
     save_policy(path, policy, to_dict(TrainConfig()), {}, env.interface())
     with pytest.raises(PolicyFileError, match="do not match its task's W"):
         load_policy(path)
+
+
+def test_a_held_command_is_every_command_of_its_episode_in_both_engines(hop_env: HopperEnv, hop_fns) -> None:
+    """`Conditions.command` (an evaluation's cell) replaces each command the task would draw, at the
+    start and at every touchdown, in MJX and in the native engine, and the policy reads it."""
+    _, step = hop_fns
+    held = np.array([0.02, 0.01, -0.005], np.float32)
+    conditions = Conditions.nominal(0.0).replace(command=jnp.asarray(held))
+    state = jax.jit(hop_env.reset)(jax.random.PRNGKey(1), conditions)
+    weights = np.zeros((8, hop_env.observation_size))
+    weights[:4, -2:], weights[4:, -2:] = 0.4, -0.4  # the clock drives the cables: it hops
+    order = hop_env.interface()["observation"]["order"]
+    command_at = [order.index(n) for n in ("command_apex_m", "command_dx_m", "command_dy_m")]
+    spec = native.EpisodeSpec(
+        np.asarray(state.data.qpos, np.float64),
+        np.asarray(state.data.qvel, np.float64),
+        "agent",
+        Conditions.nominal(0.0, 1, np).replace(command=held[None]).row(0),
+    )
+    episode = native.Episodes(hop_env, [spec], hop_env.params.horizon_steps)
+    for _ in range(60):
+        state = step(state, jnp.asarray(weights @ np.asarray(state.obs), jnp.float32))
+        rows = episode.deciding()
+        episode.decide(rows, episode.sensed(rows) @ weights.T)
+        episode.sense(episode.advance())
+        np.testing.assert_array_equal(np.asarray(state.task.command), held)
+        np.testing.assert_array_equal(episode.task_state.command[0], held)
+    assert int(state.task.hops) >= 1 and int(episode.task_state.hops[0]) >= 1  # drawn again, twice
+    np.testing.assert_array_equal(np.asarray(state.obs)[command_at], held)

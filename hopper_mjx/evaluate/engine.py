@@ -32,7 +32,7 @@ from hopper_mjx.env import EnvParams, HopperEnv, State
 from hopper_mjx.lqr import design_lqr
 from hopper_mjx.native import NativeEvaluator
 from hopper_mjx.policy import LinearPolicy
-from hopper_mjx.rollout import device_mesh, make_row_evaluator, record
+from hopper_mjx.rollout import device_mesh, final, make_row_evaluator, record
 
 CONTROLLERS = ("policy", "lqr", "zero")
 
@@ -55,11 +55,18 @@ class Evaluator:
     reads the model per row (`HopperEnv.vary_parameters`), built on first use.
     """
 
+    engine = "mjx"
+
     def __init__(self, env: HopperEnv, mesh: Mesh, chunk: int = 100):
         self.env, self.mesh, self.chunk = env, mesh, chunk
         self.lqr = design_lqr(env.mj_model)
         self._lengths = make_row_evaluator(env, mesh, self.act, chunk)
         self._traces: dict[tuple[int, int], Any] = {}
+        self._final_tasks = jax.jit(
+            lambda rows, rngs, conditions: final(
+                self.mesh, self.env, self.act, rows, rngs, conditions, lambda s: s.task, self.chunk
+            )
+        )
         self.episodes_done = 0  # read by a command's progress lines, from another thread
 
     @functools.cached_property
@@ -136,6 +143,19 @@ class Evaluator:
         records = {k: np.asarray(v) for k, v in records.items()}
         self.episodes_done += episodes
         return np.asarray(steps) * self.env.dt, records
+
+    def final_task(
+        self, policy: LinearPolicy, conditions: Conditions, episodes: int, seed: int
+    ) -> tuple[np.ndarray, Any]:
+        """As `lengths_s` for the policy, with the task's state at each episode's end (its leaves of
+        shape (condition, episode, ...)): what a task accumulates, the hop task's log of hops."""
+        c = len(conditions.hold)
+        rngs = jnp.tile(jax.random.split(jax.random.PRNGKey(seed), episodes), (c, 1))
+        args = (self.rows(policy, "policy", c * episodes), rngs, conditions.per_episode(episodes))
+        steps, task = self._stored("final_task", self._final_tasks, (), *args)(*args)
+        self.episodes_done += c * episodes
+        task = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(c, episodes, *x.shape[1:]), task)
+        return np.asarray(steps).reshape(c, episodes) * self.env.dt, task
 
     def _stored(self, name: str, function: Any, variant: tuple[Any, ...], *args: Any) -> Any:
         """`function` (one of this evaluator's jitted programs, `variant` saying which) for `args`'

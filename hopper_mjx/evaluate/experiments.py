@@ -9,7 +9,8 @@ Each experiment writes a figure (PNG), a summary table (CSV) and the raw numbers
 - `parameters`: success with masses, cable stiffness and damping, friction and motor speed changed;
 - `sensors`: success with noise on the observation and its latency;
 - `long`: a few episodes of the whole horizon (10 minutes by default), traced at a reduced rate;
-- `frames` (Fig. 3): rendered frames of one drop, as a strip, a GIF and an MP4 (both at half speed).
+- `frames` (Fig. 3): rendered frames of one drop, as a strip, a GIF and an MP4 (both at half speed);
+- `hop` (a policy of the hop task only): commanded 10-hop sequences (`hopper_mjx.evaluate.hopping`).
 
 Each sweep runs its own controllers (the policy, the LQR, the zero policy where it means something),
 or the ones its `controllers` argument names. `EXPERIMENTS` is the registry the command line reads its
@@ -32,6 +33,7 @@ import numpy as np
 from hopper_mjx import __version__
 from hopper_mjx.conditions import SCALE_FIELDS, Conditions, push
 from hopper_mjx.evaluate.engine import CONTROLLERS, AnyEvaluator
+from hopper_mjx.evaluate.hopping import HOP_HORIZON_STEPS, hop_experiment
 from hopper_mjx.evaluate.reporting import (
     GIF_FPS,
     plot_long,
@@ -480,13 +482,15 @@ def frames_experiment(
 class Experiment:
     """One entry of the registry: how to run it, its default episode count, the horizon it runs for
     (None: the task's own), the condition column whose breaking points the command line prints, and
-    whether it compares controllers (a sweep) or runs the policy alone."""
+    whether it compares controllers (a sweep) or runs the policy alone, and the task its policy must
+    be of (None: any; `all` skips the others)."""
 
     run: Callable[..., list[dict[str, Any]]]
     episodes: int | None
     horizon_steps: int | None = None
     breaking_column: str | None = None
     takes_controllers: bool = True
+    task: str | None = None
 
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -498,6 +502,9 @@ EXPERIMENTS: dict[str, Experiment] = {
     "sensors": Experiment(sensors_experiment, 10),
     "long": Experiment(long_experiment, 4, horizon_steps=LONG_HORIZON_STEPS, takes_controllers=False),
     "frames": Experiment(frames_experiment, None, takes_controllers=False),
+    "hop": Experiment(
+        hop_experiment, 100, horizon_steps=HOP_HORIZON_STEPS, takes_controllers=False, task="hop"
+    ),
 }
 
 
