@@ -340,10 +340,17 @@ def _cmd_view(args: argparse.Namespace) -> None:
         raise UsageError(f"--seconds: must be positive, got {args.seconds}")
     if args.hold < 1:
         raise UsageError(f"--hold: must be at least 1, got {args.hold}")
+    command = None
+    if args.command is not None:
+        if len(args.command) not in (1, 3) or args.command[0] < 0.0:
+            raise UsageError(f"--command: an apex >= 0 (mm), then optionally dx dy (mm), got {args.command}")
+        command = tuple(v / 1e3 for v in (*args.command, 0.0, 0.0)[:3])
     try:
-        stood, video = watch(args.policy, args.seed, args.seconds, args.hold, args.record)
+        stood, video = watch(args.policy, args.seed, args.seconds, args.hold, args.record, command=command)
     except PolicyFileError as err:
         raise UsageError(str(err)) from None
+    except ValueError as err:
+        raise UsageError(f"--command: {err}") from None
     where = f"; video in {video}" if video else ""
     decides = f"deciding every {args.hold} control steps"
     print(f"the policy stood {stood:.2f} s (seed {args.seed}, {decides}){where}")
@@ -430,6 +437,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seconds", type=float, help="shorter than the task's horizon")
     p.add_argument("--hold", type=int, default=1, help="decide every k-th control step, hold between")
     p.add_argument("--record", metavar="FILE.mp4", help="render offscreen to this MP4 instead of a window")
+    p.add_argument(
+        "--command",
+        type=float,
+        nargs="+",
+        metavar="MM",
+        help="a hop policy's every command: apex, then optionally dx dy in the heading axes (mm); "
+        "default: commands drawn as in training",
+    )
     p.set_defaults(func=_cmd_view)
     p = sub.add_parser("sweep", help="train every combination of a sweep file (skips finished runs)")
     p.add_argument("sweep", help="sweep JSON file (see experiments/sweeps)")

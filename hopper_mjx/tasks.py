@@ -22,9 +22,11 @@ landing is no hop). A hop is a flight of the foot above
 `flight_clearance_m`; at its touchdown, the task pays `hop_reward` times its accuracy,
 exp(-(apex error / (apex_tolerance x commanded apex))^2 - (landing error / distance_tolerance_m)^2),
 besides the survival reward. A zero apex command asks the robot to stand: a flight under it pays
-nothing. The extra observations are the command (apex, then the displacement) and, with `phase_hz`,
-the commanded apex times the cosine and sine of a clock started at the command: a static linear policy
-has no rhythm of its own, and the hop found by the limit study (`experiments/hop_limit.py`) is pumped.
+nothing, and costs `still_cost` x `hop_reward` x its apex over the smallest commanded apex (at most
+1), so that a policy is taught to stand still, not just not to fall, when told to. The extra
+observations are the command (apex, then the displacement) and, with `phase_hz`, the commanded apex
+times the cosine and sine of a clock started at the command: a static linear policy has no rhythm
+of its own, and the hop found by the limit study (`experiments/hop_limit.py`) is pumped.
 
 The functions are written once for jax.numpy (one episode, under `vmap`) and numpy (a batch of rows,
 leading axes), so the native engine (`hopper_mjx.native`) runs the same definitions in float64.
@@ -64,6 +66,7 @@ class TaskParams:
     settle_s: float = 1.0
     clock_whitening_m: float = 0.002
     start_drive_m: float = 0.0
+    still_cost: float = 0.0
 
     def validate(self) -> None:
         """Raise ValueError naming the first bad field."""
@@ -83,6 +86,7 @@ class TaskParams:
             "settle_s": 0.0 <= self.settle_s <= 60.0,
             "clock_whitening_m": 0.0 < self.clock_whitening_m < 1.0,
             "start_drive_m": 0.0 <= self.start_drive_m < 0.1,
+            "still_cost": 0.0 <= self.still_cost <= 10.0,
         }
         for name, ok in checks.items():
             if not (ok and math.isfinite(getattr(self, name))):
@@ -245,18 +249,22 @@ class HopTask:
     ) -> tuple[TaskState, Any]:
         """The state and reward after a control step that ended at `qpos` with `upright_steps`
         upright simulation steps, `standing` if within the tilt limits (and sane) there; `u` and
-        `commanded`: the next command's (`draw`), used if the foot lands. Only a hop that lands
-        standing pays."""
+        `commanded`: the next command's (`draw`), used if the foot lands. Only a commanded hop that
+        lands standing pays; a flight under a zero command costs (`still_cost`)."""
         p = self.params
         foot, lands, moved, accuracy = self.landing(physics, state, qpos, xp)
         clear = foot[..., 2] - physics.foot_radius
-        paid = lands & standing & (state.hops >= 0)
-        reward = upright_steps.astype(xp.float32) + xp.where(paid, p.hop_reward * accuracy, 0.0)
-        takes_off = ~state.airborne & (clear > p.flight_clearance_m) & (state.since >= 0)
+        commanded_hop = lands & (state.hops >= 0)
         in_flight = xp.where(state.airborne, xp.maximum(state.apex, clear), 0.0)
+        unasked = xp.minimum(in_flight / max(p.apex_m[0], 1e-3), 1.0)  # a flight under a zero command
+        pay = xp.where(
+            state.command[..., 0] > 0.0, xp.where(standing, accuracy, 0.0), -p.still_cost * unasked
+        )
+        reward = upright_steps.astype(xp.float32) + xp.where(commanded_hop, p.hop_reward * pay, 0.0)
+        takes_off = ~state.airborne & (clear > p.flight_clearance_m) & (state.since >= 0)
         restart = xp.where(state.hops < 0, -self.settle_steps, 0)  # the drop's landing settles first
         control = state.control + 1
-        hop = xp.concatenate([in_flight[..., None], moved, control[..., None].astype(moved.dtype)], axis=-1)
+        entry = xp.concatenate([in_flight[..., None], moved, control[..., None].astype(moved.dtype)], axis=-1)
         logged = (xp.arange(LOGGED_HOPS) == state.hops[..., None]) & lands[..., None]
         new = TaskState(
             command=xp.where(lands[..., None], self.draw(u, commanded, xp), state.command),
@@ -267,7 +275,7 @@ class HopTask:
             apex=xp.where(takes_off, clear, in_flight).astype(xp.float32),
             hops=(state.hops + lands).astype(xp.int32),
             control=control.astype(xp.int32),
-            log=xp.where(logged[..., None], hop[..., None, :], state.log).astype(xp.float32),
+            log=xp.where(logged[..., None], entry[..., None, :], state.log).astype(xp.float32),
         )
         return new, reward.astype(xp.float32)
 
@@ -326,7 +334,8 @@ class HopTask:
             "reward": (
                 f"+1 per upright simulation step; at each commanded hop's touchdown, {p.hop_reward:g} x "
                 f"exp(-(apex error / ({p.apex_tolerance:g} x commanded apex))^2 - (landing error / "
-                f"{p.distance_tolerance_m:g} m)^2)"
+                f"{p.distance_tolerance_m:g} m)^2); at the touchdown of a flight under a zero command, "
+                f"-{p.still_cost * p.hop_reward:g} x min(1, apex / {p.apex_m[0]:g} m)"
             ),
             "apex_range_m": list(p.apex_m),
             "distance_range_m": list(p.distance_m),

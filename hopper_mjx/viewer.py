@@ -5,7 +5,8 @@ task, observation and action meaning, deciding every `hold` control steps), from
 evaluations draw for `seed`. The live viewer paces the simulation to real time and applies the pushes
 and pulls made with the mouse (double-click a body, then Ctrl + drag), so the policy can be tried
 against disturbances by hand; the episode ends when the robot falls, at the horizon, or when the
-window is closed. Recording renders offscreen (`MUJOCO_GL=egl`, no display needed).
+window is closed. Recording renders offscreen (`MUJOCO_GL=egl`, no display needed). A hop policy
+draws its commands as in training, or holds `command` for every hop (a cell of the hop evaluation).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from hopper_mjx.files import Outputs
 from hopper_mjx.native import EpisodeSpec, NativeEvaluator, NativePolicy, run_episodes
 from hopper_mjx.policy import load_policy
 from hopper_mjx.render import render_frames, save_mp4
+from hopper_mjx.tasks import HopTask
 
 
 class LiveView:
@@ -79,6 +81,7 @@ def watch(
     fps: float = 50.0,
     size: tuple[int, int] = (640, 480),
     launch: Callable[..., Any] | None = None,
+    command: tuple[float, float, float] | None = None,
 ) -> tuple[float, Path | None]:
     """Run one episode of the policy file; returns how long it stood (s) and the video written.
     `seconds` shortens the task's horizon; `record` writes the episode to that MP4 (or beside it, if
@@ -91,6 +94,10 @@ def watch(
         params = dataclasses.replace(params, horizon_steps=max(1, round(seconds / env.dt)))
     rngs = jax.random.split(jax.random.PRNGKey(seed), 1)
     conditions = Conditions.grid(params.drop_height, 1, hold=[hold])
+    if command is not None:
+        if not isinstance(env.task, HopTask):
+            raise ValueError(f"a command is for a policy of the hop task, not of {env.task.name!r}")
+        conditions = conditions.replace(command=np.array([command], np.float32))
     qpos, qvel = NativeEvaluator(env, workers=1).starts(rngs, conditions)
     spec = EpisodeSpec(qpos[0], qvel[0], "policy", conditions.row(0))
     control_s = env.action_repeat * env.dt

@@ -308,6 +308,128 @@ fig.tight_layout()
 ]
 
 
+HOPPING = [
+    (
+        "md",
+        "# Hopping\n\nThe hop task on the standing task's physics: how high any rest-length schedule lifts "
+        "the robot and lands it standing (the limit study), one hop of the shipped hop policy phase by "
+        "phase, and the policy's 10-hop sequences against their commands (`docs/hopping.md` has the "
+        "full tables).",
+    ),
+    ("code", SETUP),
+    (
+        "code",
+        """\
+import json
+import tempfile
+from pathlib import Path
+
+import jax
+import matplotlib.pyplot as plt
+import numpy as np
+from IPython.display import Image, display
+
+from hopper_mjx import native
+from hopper_mjx.conditions import Conditions
+from hopper_mjx.config import from_dict
+from hopper_mjx.env import HopperEnv
+from hopper_mjx.evaluate.hopping import HOP_LIMIT_M, hop_experiment, hop_phases
+from hopper_mjx.policy import load_policy
+
+root = Path.cwd() if (Path.cwd() / "policies").exists() else Path.cwd().parent
+policy, raw = load_policy(root / "policies" / "hop.npz")
+env = HopperEnv(from_dict(raw).env)
+""",
+    ),
+    ("code", "# SMALL\nSECONDS = 4.0\nEPISODES = 10"),
+    (
+        "md",
+        "## The limit\n\n`experiments/hop_limit.py` searches 1 s schedules of two symmetric channels (bottom "
+        "cables, top cables) by the cross-entropy method on batched MJX rollouts, from the robust "
+        "policy's stance, and replays the best natively in float64. Its results file and figure:",
+    ),
+    (
+        "code",
+        """\
+study = json.loads((root / "docs" / "results" / "hop_limit.json").read_text())
+for row in study["rows"]:
+    print(dict(zip(study["columns"][:6], row[:6], strict=True)))
+print(f"the evaluation's heights are fractions of {HOP_LIMIT_M * 1e3:.1f} mm")
+display(Image(filename=str(root / "docs" / "results" / "hop_limit.png"), width=520))
+""",
+    ),
+    (
+        "md",
+        "## One hop, phase by phase\n\nA seeded drop with every command held at half the limit, in "
+        "place, on native MuJoCo, every control step. The hop shown is the sixth flight after the drop "
+        "landed: the crouch (the frame lowest on its leg), the thrust, the take-off, the apex and the "
+        "touchdown (dotted). Tensions are the cables' pull; rest lengths are the motors' positions, "
+        "the means of the four bottom cables (from the foot) and of the four top ones.",
+    ),
+    (
+        "code",
+        """\
+command = np.array([[0.5 * HOP_LIMIT_M, 0.0, 0.0]], np.float32)
+rows = Conditions.nominal(env.params.drop_height, 1, np).replace(command=command)
+rng = jax.random.split(jax.random.PRNGKey(0), 1)
+qpos, qvel = native.NativeEvaluator(env, workers=1).starts(rng, rows)
+episode = native.Episodes(env, [native.EpisodeSpec(qpos[0], qvel[0], "agent", rows.row(0))], 10**9)
+decide, data = native.NativePolicy.of(policy), episode.batch.datas[0]
+record = {"gap": [], "frame_z": [], "rest": [], "tension": []}
+for _ in range(round(SECONDS / (env.dt * env.action_repeat))):
+    deciding = episode.deciding()
+    if deciding.size:
+        episode.decide(deciding, decide(episode.sensed(deciding)))
+    episode.sense(episode.advance())
+    record["gap"].append(env.foot(data.qpos, np)[2] - env.foot_radius)
+    record["frame_z"].append(data.qpos[env.frame_qadr + 2])
+    record["rest"].append(data.act.copy())
+    record["tension"].append(-data.actuator_force.copy())
+record = {k: np.array(v) for k, v in record.items()}
+t = np.arange(1, len(record["gap"]) + 1) * env.dt * env.action_repeat
+phases = hop_phases(record["gap"], record["frame_z"], env.params.task.flight_clearance_m, 5)
+bottom, top = env.bottom_and_top_cables().astype(bool)
+window = slice(phases["crouch"] - 150, phases["touchdown"] + 150)
+fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+axes[0].plot(t[window], 1e3 * record["gap"][window], label="foot clearance")
+frame_rise = record["frame_z"][window] - record["frame_z"][window].min()
+axes[0].plot(t[window], 1e3 * frame_rise, label="frame height, from its lowest")
+for name, mask in (("bottom cables", bottom), ("top cables", top)):
+    axes[1].plot(t[window], record["tension"][window][:, mask].mean(1), label=name)
+    axes[2].plot(t[window], 1e3 * record["rest"][window][:, mask].mean(1), label=name)
+for ax in axes:
+    for name, i in phases.items():
+        ax.axvline(t[i], color="k", ls=":", lw=0.8)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+for name, i in phases.items():
+    axes[0].text(t[i], axes[0].get_ylim()[1], name, rotation=90, va="top", fontsize=8)
+axes[0].set_ylabel("mm")
+axes[1].set_ylabel("tension, mean (N)")
+axes[2].set_ylabel("rest length, mean (mm)")
+axes[2].set_xlabel("time since the drop (s)")
+fig.tight_layout()
+""",
+    ),
+    (
+        "md",
+        "## The evaluation\n\n`EPISODES` seeded sequences per cell on native MuJoCo: five heights in "
+        "place, eight directions at two distances, and the zero command (`hopper-mjx evaluate "
+        "--experiment hop` runs 100 a cell on either engine and writes the same files).",
+    ),
+    (
+        "code",
+        """\
+out = Path(tempfile.mkdtemp())
+table = hop_experiment(native.NativeEvaluator(env), policy, out, episodes=EPISODES, seed=1, media=False)
+for row in table:
+    print(row)
+display(Image(filename=str(out / "hop.png")))
+""",
+    ),
+]
+
+
 def write(name: str, cells: list[tuple[str, str]]) -> None:
     nb = nbformat.v4.new_notebook()
     nb.cells = [
@@ -338,7 +460,12 @@ def publish(name: str) -> None:
     print(f"wrote {PUBLISHED / name}")
 
 
-NOTEBOOKS = {"01_model.ipynb": MODEL, "02_train_and_evaluate.ipynb": TRAIN, "03_robustness.ipynb": ROBUST}
+NOTEBOOKS = {
+    "01_model.ipynb": MODEL,
+    "02_train_and_evaluate.ipynb": TRAIN,
+    "03_robustness.ipynb": ROBUST,
+    "04_hopping.ipynb": HOPPING,
+}
 
 if __name__ == "__main__":
     for name, cells in NOTEBOOKS.items():

@@ -14,7 +14,7 @@ import pytest
 from hopper_mjx import cli
 from hopper_mjx.config import from_dict
 from hopper_mjx.env import HopperEnv
-from hopper_mjx.evaluate.hopping import HOP_LIMIT_M, hop_cells, hop_experiment, summarise_cell
+from hopper_mjx.evaluate.hopping import HOP_LIMIT_M, hop_cells, hop_experiment, hop_phases, summarise_cell
 from hopper_mjx.native import NativeEvaluator
 from hopper_mjx.policy import load_policy
 from hopper_mjx.tasks import LOGGED_HOPS
@@ -98,3 +98,22 @@ def test_evaluate_refuses_the_hop_experiment_for_a_standing_policy(
     assert cli.main([*args, "--out", str(tmp_path / "out")]) == 2
     assert "needs a policy of the hop task" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_phases_of_a_hop_are_found_on_a_known_path() -> None:
+    """Six flights of a made-up foot path (100 records each: 60 of stance, 40 of flight), the frame
+    dipping to its lowest 20 records into each stance: the phases of the fifth flight (index 4)."""
+    t = np.arange(600)
+    flight = (t % 100) >= 60
+    gaps = np.where(flight, 0.02 * np.sin(np.pi * ((t % 100) - 59) / 41), 0.0)
+    frame_z = 0.1 - 0.01 * np.exp(-(((t % 100) - 20) ** 2) / 20.0)
+    phases = hop_phases(gaps, frame_z, 0.001, 4)
+    takeoff = 400 + 60
+    assert phases == {
+        "crouch": 420,
+        "thrust": (420 + takeoff) // 2,
+        "take-off": takeoff,
+        "apex": takeoff + int(np.argmax(gaps[takeoff:500])),
+        "touchdown": 500,
+    }
+    assert hop_phases(gaps, frame_z, 0.001, 6) is None

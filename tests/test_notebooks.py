@@ -12,6 +12,7 @@ SMALL = {
     "01_model.ipynb": "DROP_STEPS = 300",
     "02_train_and_evaluate.ipynb": "ITERATIONS = 2\nEVAL_EPISODES = 2",
     "03_robustness.ipynb": "SECONDS = 1.0\nEPISODES = 2\nHORIZON_STEPS = 300",
+    "04_hopping.ipynb": "SECONDS = 3.0\nEPISODES = 1",
 }
 
 

@@ -43,36 +43,47 @@ def _state_at(physics: HopperPhysics, clearance: float, x: float, yaw: float) ->
     return qpos
 
 
-@pytest.mark.parametrize("yaw_deg", [0.0, 90.0])
-def test_a_scripted_hop_is_measured_and_paid_as_the_task_says(yaw_deg: float) -> None:
-    """A foot path with known apexes and landings (numpy, no simulation): the drop's landing pays
-    nothing; a hop to the commanded 30 mm that lands the commanded 20 mm ahead (in the heading axes:
-    world +y when the robot faces +y) pays the whole hop reward; one 10% too high (one tolerance)
-    pays exp(-1) of it; one that stays under the flight clearance is no hop."""
-    physics = HopperPhysics(EnvParams(task=HOP))
-    task = physics.task
-    assert isinstance(task, HopTask)
-    yaw = math.radians(yaw_deg)
+def _fly(
+    task: HopTask, physics: HopperPhysics, apexes: tuple[float, ...], yaw: float, u: np.ndarray
+) -> tuple:
+    """The task along a scripted foot path (numpy, no simulation): the drop lands, then one flight per
+    apex, each landing 20 mm further ahead in the heading axes. (Rewards, the apex and landing of
+    each touchdown as `landing` measures it, the last state.)"""
     heading = np.array([math.cos(yaw), math.sin(yaw)])
     ahead = 0.0
     path = [(0.0, ahead)]  # the drop lands
-    for apex in (0.030, 0.033, 0.0015):
+    for apex in apexes:
         rise = np.sin(np.linspace(0.0, np.pi, 41)[1:]) * apex  # up to the apex and back to the floor
         path += [(h, ahead + 0.02 * (k + 1) / len(rise)) for k, h in enumerate(rise)]
         ahead += 0.02
-    state = task.init(physics, _state_at(physics, 0.5, 0.0, yaw)[None], GO_EAST, DRAWN, np)
-    rewards, apexes, moved = [], [], []
+    state = task.init(physics, _state_at(physics, 0.5, 0.0, yaw)[None], u, DRAWN, np)
+    rewards, landed, moved = [], [], []
     for clearance, along in path:
         qpos = _state_at(physics, clearance, 0.0, yaw)
         qpos[[physics.frame_qadr, physics.leg_qadr]] += along * heading[0]
         qpos[[physics.frame_qadr + 1, physics.leg_qadr + 1]] += along * heading[1]
         _, lands, shift, _ = task.landing(physics, state, qpos[None], np)
         if lands[0]:
-            apexes.append(float(state.apex[0]))
+            landed.append(float(state.apex[0]))
             moved.append(shift[0])
         upright, standing = np.array([1]), np.array([True])
-        state, reward = task.step(physics, state, qpos[None], upright, standing, GO_EAST, DRAWN, np)
+        state, reward = task.step(physics, state, qpos[None], upright, standing, u, DRAWN, np)
         rewards.append(float(reward[0]))
+    return rewards, landed, moved, state
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 90.0])
+def test_a_scripted_hop_is_measured_and_paid_as_the_task_says(yaw_deg: float) -> None:
+    """A foot path with known apexes and landings: the drop's landing pays nothing; a hop to the
+    commanded 30 mm that lands the commanded 20 mm ahead (in the heading axes: world +y when the
+    robot faces +y) pays the whole hop reward; one 10% too high (one tolerance) pays exp(-1) of it;
+    one that stays under the flight clearance is no hop."""
+    physics = HopperPhysics(EnvParams(task=HOP))
+    task = physics.task
+    assert isinstance(task, HopTask)
+    rewards, apexes, moved, state = _fly(
+        task, physics, (0.030, 0.033, 0.0015), math.radians(yaw_deg), GO_EAST
+    )
     paid = [r - 1.0 for r in rewards if r != 1.0]
     assert len(apexes) == 3  # the drop and the two hops; the third flight stayed on the floor
     np.testing.assert_allclose(apexes[1:], [0.030, 0.033], atol=1e-9)
@@ -82,6 +93,21 @@ def test_a_scripted_hop_is_measured_and_paid_as_the_task_says(yaw_deg: float) ->
     log = state.log[0]  # the commanded hops, as the evaluation reads them: apex, landing, touchdown step
     np.testing.assert_allclose(log[:2, :3], [[0.030, 0.02, 0.0], [0.033, 0.02, 0.0]], atol=1e-6)
     assert 0 < log[0, 3] < log[1, 3] and np.all(log[2:] == 0)
+
+
+def test_a_flight_under_a_zero_command_costs_what_the_task_says() -> None:
+    """Told to stand (a zero command), a 30 mm flight costs `still_cost` x the hop reward (its apex is
+    the smallest commanded apex or more), a 15 mm one half that, and one under the flight clearance
+    nothing; with no `still_cost`, flights cost nothing."""
+    for still_cost in (0.5, 0.0):
+        hop = dataclasses.replace(HOP, apex_m=(0.03, 0.04), stand_share=0.5, still_cost=still_cost)
+        physics = HopperPhysics(EnvParams(task=hop))
+        stand = np.array([[0.0, 0.5, 0.0, 0.0]])  # below stand_share: a zero command
+        rewards, apexes, _, state = _fly(physics.task, physics, (0.030, 0.015, 0.0015), 0.0, stand)
+        assert np.all(state.command == 0.0) and len(apexes) == 3
+        cost = [1.0 - r for r in rewards if r != 1.0]
+        expected = [still_cost * hop.hop_reward, 0.5 * still_cost * hop.hop_reward] if still_cost else []
+        np.testing.assert_allclose(cost, expected, rtol=1e-5)
 
 
 @pytest.fixture(scope="module")
@@ -144,6 +170,7 @@ def test_the_symmetry_keeps_the_apex_and_turns_the_displacement(hop_env: HopperE
         ("flight_clearance_m", 0.0),
         ("phase_hz", -1.0),
         ("settle_s", -1.0),
+        ("still_cost", -1.0),
         ("bounce", 1),
     ],
 )

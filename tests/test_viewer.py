@@ -7,6 +7,7 @@ from pathlib import Path
 
 import imageio_ffmpeg
 import mujoco
+import numpy as np
 import pytest
 
 from hopper_mjx import cli
@@ -73,3 +74,35 @@ def test_the_viewer_follows_the_episode_until_it_ends_or_is_closed(open_for: int
     assert viewer.times == pytest.approx([0.001 * i for i in range(steps)])
     assert stood == pytest.approx(0.05 if open_for > 51 else 0.009)
     assert viewer.model.nu == 8
+
+
+def test_a_hop_policy_is_watched_holding_the_command_it_is_given() -> None:
+    """With `command`, every hop of the watched episode asks for it: the foot leaves the floor about
+    high (more than 10 mm up and down for a 24 mm command), and the viewer sees those flights."""
+    hop = SHIPPED.parent / "hop.npz"
+    foot_z: list[float] = []
+
+    def launch(model: mujoco.MjModel, data: mujoco.MjData) -> FakeViewer:
+        viewer = FakeViewer(model, data, 10**9)
+        foot = model.site("n4").id
+        viewer.sync = lambda: foot_z.append(float(data.site_xpos[foot, 2]))  # type: ignore[method-assign]
+        return viewer
+
+    stood, _ = watch(hop, seconds=3.5, launch=launch, command=(0.024, 0.0, 0.0))
+    assert stood == pytest.approx(3.5)
+    late = np.array(foot_z[len(foot_z) // 2 :])  # the second half: hops, past the drop and the settling
+    assert late.max() - late.min() > 0.01
+
+
+@pytest.mark.parametrize(
+    ("policy", "command", "message"),
+    [
+        ("hop.npz", ["-1"], "an apex >= 0"),
+        ("hop.npz", ["20", "5"], "then optionally dx dy"),
+        ("paper.npz", ["20"], "a command is for a policy of the hop task"),
+    ],
+)
+def test_view_refuses_a_bad_command(policy: str, command: list[str], message: str, capsys) -> None:
+    path = SHIPPED.parent / policy
+    assert cli.main(["view", "--policy", str(path), "--seconds", "0.1", "--command", *command]) == 2
+    assert message in capsys.readouterr().err

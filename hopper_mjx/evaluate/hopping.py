@@ -32,10 +32,11 @@ import numpy as np
 from hopper_mjx import __version__
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.evaluate.engine import AnyEvaluator
-from hopper_mjx.evaluate.reporting import plt, reached, write_csv, write_json
+from hopper_mjx.evaluate.reporting import plot_strip, plt, reached, write_csv, write_json
 from hopper_mjx.files import Outputs
 from hopper_mjx.intervals import wilson_interval
 from hopper_mjx.policy import LinearPolicy
+from hopper_mjx.render import Camera, render_frames, save_mp4
 from hopper_mjx.tasks import LOGGED_HOPS, HopTask
 
 HOP_LIMIT_M = 0.0488
@@ -47,6 +48,8 @@ DISTANCES_M = (0.02, 0.04)
 SEQUENCE_S = 8.0  # the drop, 1 s of settling and ten hops at a few a second, with time to stand after
 STAND_AFTER_S = 1.0
 HOP_HORIZON_STEPS = 20_000  # 20 s of 1 ms steps: the zero command stands as long as the standing task
+MEDIA_RECORD_S = 0.01  # the sequence's strip: a record every 10 ms; its video shows every fourth
+STRIP_HOP = 5  # the strip shows the sixth flight after the drop landed, past the first hops' build-up
 
 
 def hop_cells(limit_m: float = HOP_LIMIT_M) -> list[dict[str, Any]]:
@@ -117,9 +120,11 @@ def hop_experiment(
     episodes: int = 100,
     seed: int = 0,
     limit_m: float = HOP_LIMIT_M,
+    media: bool = True,
 ) -> list[dict[str, Any]]:
     """Every cell's `episodes` seeded sequences in one batch; writes `summary.json`, `summary.csv`
-    and `hop.png` into `out`; returns the table's rows."""
+    and `hop.png` into `out`, and with `media` one sequence of the middle height (`write_sequence`);
+    returns the table's rows."""
     env = evaluator.env
     if not isinstance(env.task, HopTask):
         raise ValueError(f"the hop evaluation needs a policy of the hop task, not {env.task.name!r}")
@@ -166,7 +171,65 @@ def hop_experiment(
     table = [_table_row(s) for s in summaries]
     outputs.write("summary.csv", lambda tmp: write_csv(tmp, table))
     outputs.write("hop.png", lambda tmp: plot_hops(tmp, summaries, meta))
+    if media:
+        write_sequence(evaluator, policy, outputs, commands[len(APEX_FRACTIONS) // 2], seed)
     return table
+
+
+def write_sequence(
+    evaluator: AnyEvaluator, policy: LinearPolicy, outputs: Outputs, command: np.ndarray, seed: int
+) -> None:
+    """One seeded sequence of `command`, rendered: `sequence.mp4` (real time, from the drop) and
+    `sequence_strip.png`, one hop phase by phase (`hop_phases`)."""
+    env = evaluator.env
+    control_s = env.action_repeat * env.dt
+    every = max(1, round(MEDIA_RECORD_S / control_s))
+    count = math.ceil(SEQUENCE_S / (every * control_s))
+    conditions = Conditions.grid(env.params.drop_height, 1, command=command[None])
+    lengths, records = evaluator.trace(policy, 1, seed, every, count, conditions)
+    t = np.arange(count + 1) * every * control_s
+    shown = t <= lengths[0] + 1e-9
+    qpos, act, t = records["qpos"][0][shown], records["act"][0][shown], t[shown]
+    foot = env.foot(qpos.astype(np.float64), np)
+    gaps = foot[:, 2] - env.foot_radius
+    # Fixed, near the floor's level and on the stance's foot, so that the floor shows under the foot.
+    camera = Camera(distance=0.5, elevation=-3.0, lookat=(float(foot[-1, 0]), float(foot[-1, 1]), 0.12))
+    video = render_frames(env.mj_model, qpos[::4], act[::4], camera=camera, width=480, height=360)
+    outputs.write("sequence.mp4", lambda tmp: save_mp4(tmp, video, fps=1.0 / (4 * every * control_s)))
+    picks = hop_phases(gaps, qpos[:, env.frame_qadr + 2], env.params.task.flight_clearance_m, STRIP_HOP)
+    if picks is None:
+        return
+    index = list(picks.values())
+    images = render_frames(env.mj_model, qpos[index], act[index], camera=camera)
+    asked = f"{1e3 * command[0]:.1f} mm commanded in place"
+    title = f"flight {STRIP_HOP + 1} after the drop landed, {asked} (seed {seed})"
+    outputs.write(
+        "sequence_strip.png",
+        lambda tmp: plot_strip(tmp, images, t[index], gaps[index], title, labels=list(picks)),
+    )
+
+
+def hop_phases(gaps: np.ndarray, frame_z: np.ndarray, clearance: float, hop: int) -> dict[str, int] | None:
+    """Record indices of the `hop`-th flight's phases, from the foot's clearance and the frame's
+    height: the crouch (the frame lowest since the last touchdown), the thrust (halfway from there to
+    the take-off), the take-off, the apex and the touchdown. None if fewer flights were recorded."""
+    up = gaps > clearance
+    takeoffs = np.flatnonzero(up[1:] & ~up[:-1]) + 1
+    landings = np.flatnonzero(~up[1:] & up[:-1]) + 1
+    if len(takeoffs) <= hop or not np.any(landings > takeoffs[hop]):
+        return None
+    takeoff = int(takeoffs[hop])
+    before = landings[landings < takeoff]
+    stance = int(before[-1]) if before.size else 0
+    touchdown = int(landings[landings > takeoff][0])
+    crouch = stance + int(np.argmin(frame_z[stance:takeoff]))
+    return {
+        "crouch": crouch,
+        "thrust": (crouch + takeoff) // 2,
+        "take-off": takeoff,
+        "apex": takeoff + int(np.argmax(gaps[takeoff:touchdown])),
+        "touchdown": touchdown,
+    }
 
 
 def _table_row(s: dict[str, Any]) -> dict[str, Any]:

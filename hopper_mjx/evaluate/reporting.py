@@ -171,18 +171,26 @@ def plot_long(
     plt.close(fig)
 
 
-def plot_strip(path: Path, images: list[np.ndarray], t: np.ndarray, gaps: np.ndarray, title: str) -> None:
-    """Rendered frames in rows of four, each titled with its time and the foot's height."""
+def plot_strip(
+    path: Path,
+    images: list[np.ndarray],
+    t: np.ndarray,
+    gaps: np.ndarray,
+    title: str,
+    labels: Sequence[str] | None = None,
+) -> None:
+    """Rendered frames in rows of four, each titled with its label (if any), time and the foot's height."""
     cols = min(len(images), 4)
     rows = -(-len(images) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.3 * rows), squeeze=False)
     for ax in axes.ravel():
         ax.axis("off")
-    for ax, image, time, gap in zip(axes.ravel(), images, t, gaps, strict=False):
+    names = labels or [""] * len(images)
+    for ax, image, time, gap, name in zip(axes.ravel(), images, t, gaps, names, strict=False):
         ax.imshow(image)
         # Below 1 mm the cap is in contact (soft contacts let it sink a little at impact).
         where = "foot on the floor" if gap <= 1e-3 else f"foot {gap * 100:.1f} cm up"
-        ax.set_title(f"t = {time:.2f} s, {where}", fontsize=8)
+        ax.set_title(f"{name + ': ' if name else ''}t = {time:.2f} s, {where}", fontsize=8)
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
