@@ -8,13 +8,24 @@ import dataclasses
 import json
 from pathlib import Path
 
+import imageio_ffmpeg
 import numpy as np
 import pytest
 
 from hopper_mjx import cli
 from hopper_mjx.config import from_dict
 from hopper_mjx.env import HopperEnv
-from hopper_mjx.evaluate.hopping import HOP_LIMIT_M, hop_cells, hop_experiment, hop_phases, summarise_cell
+from hopper_mjx.evaluate.hopping import (
+    HOP_HORIZON_STEPS,
+    HOP_LIMIT_M,
+    SEQUENCE_S,
+    hop_cells,
+    hop_experiment,
+    hop_phases,
+    summarise_cell,
+    write_sequence,
+)
+from hopper_mjx.files import Outputs
 from hopper_mjx.native import NativeEvaluator
 from hopper_mjx.policy import load_policy
 from hopper_mjx.tasks import LOGGED_HOPS
@@ -45,6 +56,8 @@ def test_the_cells_span_the_heights_directions_and_the_zero_command() -> None:
     moves = [c["command"][1:] for c in cells if "deg" in c["kind"]]
     assert len(moves) == 16 and len({round(float(np.hypot(*m)), 6) for m in moves}) == 2
     assert [c["command"] for c in cells if c["kind"] == "stand"] == [[0.0, 0.0, 0.0]]
+    held = [c for c in cells if c["hold"] == 2]
+    assert len(held) == 5 and all(c["kind"].endswith("held 500 Hz") for c in held)
 
 
 def test_a_cells_numbers_follow_from_its_log_of_hops() -> None:
@@ -78,17 +91,32 @@ def test_the_hop_evaluation_writes_every_cell_for_the_shipped_hop_policy(tmp_pat
     policy, raw = load_policy(ROOT / "policies" / "hop.npz")
     params = dataclasses.replace(from_dict(raw).env, horizon_steps=9000)
     evaluator = NativeEvaluator(HopperEnv(params), workers=1)
-    hop_experiment(evaluator, policy, tmp_path, episodes=1, seed=3)
+    hop_experiment(evaluator, policy, tmp_path, episodes=1, seed=3, media=False)
     summary = json.loads((tmp_path / "summary.json").read_text())
     cells = summary["cells"]
     commands = np.array([c["command"] for c in hop_cells()])
     np.testing.assert_allclose([c["command"] for c in cells], commands, atol=1e-7)
     assert all(key in c for c in cells for key in REQUIRED) and all(c["sequences"] == 1 for c in cells)
-    in_place = [c for c in cells if c["cell"].startswith("in place")]
+    in_place = [c for c in cells if c["cell"].startswith("in place") and c["hold"] == 1]
     assert all(c["hops_logged"] == LOGGED_HOPS for c in in_place)
     apex = [c["apex_median_m"] for c in in_place]
     assert apex == sorted(apex) and apex[-1] > apex[0] + 0.005
     assert summary["meta"]["engine"] == "native" and (tmp_path / "hop.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_a_sequence_is_written_as_a_video_and_a_strip_of_one_hop(tmp_path: Path) -> None:
+    """The middle height's sequence of the shipped hop policy: an MP4 of the whole episode at 25
+    frames a second, and the strip of one hop's five phases."""
+    policy, raw = load_policy(ROOT / "policies" / "hop.npz")
+    params = dataclasses.replace(from_dict(raw).env, horizon_steps=HOP_HORIZON_STEPS)
+    evaluator = NativeEvaluator(HopperEnv(params), workers=1)
+    command = np.array([0.5 * HOP_LIMIT_M, 0.0, 0.0], np.float32)
+    write_sequence(evaluator, policy, Outputs(tmp_path), command, seed=3)
+    video = imageio_ffmpeg.read_frames(str(tmp_path / "sequence.mp4"))
+    meta = next(video)
+    assert meta["fps"] == 25 and sum(1 for _ in video) == round(SEQUENCE_S * 25) + 1
+    assert (tmp_path / "sequence_strip.png").stat().st_size > 50_000
 
 
 def test_evaluate_refuses_the_hop_experiment_for_a_standing_policy(

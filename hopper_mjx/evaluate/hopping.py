@@ -1,11 +1,13 @@
 """The hop task's evaluation: commanded 10-hop sequences from a standing start, on either engine.
 
 The cells are hops in place at `APEX_FRACTIONS` of the limit study's highest hop (`HOP_LIMIT_M`),
-hops of the middle apex in `DIRECTIONS` directions at each of `DISTANCES_M`, and the zero command
-(stand still). A cell's command is held for the whole episode (`Conditions.command`), so every one
-of its hops asks the same; the direction is in the heading axes of the frame at the last touchdown,
-as the policy reads it. Every episode starts with the seeded drop, which lands and settles for the
-task's `settle_s` before the first command is in force: that is the standing start.
+the same with the policy deciding at `HELD_HZ` (its target held between decisions, as the standing
+task's held-rate sweep does), hops of the middle apex in `DIRECTIONS` directions at each of
+`DISTANCES_M`, and the zero command (stand still). A cell's command is held for the whole episode
+(`Conditions.command`), so every one of its hops asks the same; the direction is in the heading
+axes of the frame at the last touchdown, as the policy reads it. Every episode starts with the
+seeded drop, which lands and settles for the task's `settle_s` before the first command is in
+force: that is the standing start.
 
 A sequence is an episode's first `LOGGED_HOPS` commanded hops, measured by the task itself
 (`hopper_mjx.tasks.TaskState.log`: apex, landing displacement, touchdown), so both engines measure
@@ -47,17 +49,21 @@ DIRECTIONS = 8
 DISTANCES_M = (0.02, 0.04)
 SEQUENCE_S = 8.0  # the drop, 1 s of settling and ten hops at a few a second, with time to stand after
 STAND_AFTER_S = 1.0
+HELD_HZ = 500.0  # the in-place heights again, the policy deciding at this rate and its target held
 HOP_HORIZON_STEPS = 20_000  # 20 s of 1 ms steps: the zero command stands as long as the standing task
 MEDIA_RECORD_S = 0.01  # the sequence's strip: a record every 10 ms; its video shows every fourth
 STRIP_HOP = 5  # the strip shows the sixth flight after the drop landed, past the first hops' build-up
 
 
-def hop_cells(limit_m: float = HOP_LIMIT_M) -> list[dict[str, Any]]:
-    """The evaluation's commands: (kind, apex m, dx m, dy m) of every cell, in the table's order."""
+def hop_cells(limit_m: float = HOP_LIMIT_M, control_hz: float = 1000.0) -> list[dict[str, Any]]:
+    """The evaluation's cells in the table's order: a name (`kind`), the command (apex m, dx m, dy m)
+    and the control hold (the policy deciding every `hold` control steps of `control_hz`)."""
     cells = [
         {"kind": f"in place, {f * limit_m * 1e3:.1f} mm", "command": [f * limit_m, 0.0, 0.0]}
         for f in APEX_FRACTIONS
     ]
+    hold = max(1, round(control_hz / HELD_HZ))
+    cells += [{**c, "kind": f"{c['kind']}, held {control_hz / hold:g} Hz", "hold": hold} for c in cells[:]]
     middle = APEX_FRACTIONS[len(APEX_FRACTIONS) // 2] * limit_m
     for distance in DISTANCES_M:
         for k in range(DIRECTIONS):
@@ -65,7 +71,7 @@ def hop_cells(limit_m: float = HOP_LIMIT_M) -> list[dict[str, Any]]:
             move = [middle, distance * math.cos(angle), distance * math.sin(angle)]
             cells.append({"kind": f"{distance * 1e3:g} mm at {math.degrees(angle):g} deg", "command": move})
     cells.append({"kind": "stand", "command": [0.0, 0.0, 0.0]})
-    return [{**c, "command": [round(v, 6) for v in c["command"]]} for c in cells]
+    return [{"hold": 1, **c, "command": [round(v, 6) for v in c["command"]]} for c in cells]
 
 
 def summarise_cell(
@@ -128,18 +134,23 @@ def hop_experiment(
     env = evaluator.env
     if not isinstance(env.task, HopTask):
         raise ValueError(f"the hop evaluation needs a policy of the hop task, not {env.task.name!r}")
-    cells = hop_cells(limit_m)
+    cells = hop_cells(limit_m, env.params.control_frequency_hz)
     commands = np.array([c["command"] for c in cells], np.float32)
     end_step = round(SEQUENCE_S / env.dt)
     ends = [end_step if c[0] > 0.0 else env.params.horizon_steps for c in commands]
     conditions = Conditions.grid(
-        env.params.drop_height, len(cells), command=commands, end_step=np.array(ends)
+        env.params.drop_height,
+        len(cells),
+        command=commands,
+        end_step=np.array(ends),
+        hold=[c["hold"] for c in cells],
     )
     lengths, task = evaluator.final_task(policy, conditions, episodes, seed)
     control_dt = env.dt * env.action_repeat
     summaries = [
         {
             "cell": cell["kind"],
+            "hold": cell["hold"],
             **summarise_cell(
                 commands[i],
                 lengths[i],
@@ -258,15 +269,18 @@ def plot_hops(path: Path, summaries: list[dict[str, Any]], meta: dict[str, Any])
     and every cell's standing fraction."""
     fig, (apex_ax, land_ax, stand_ax) = plt.subplots(1, 3, figsize=(16, 4.8))
     in_place = [s for s in summaries if s["command"][0] > 0 and s["landing_drift_median_m"] is not None]
-    asked = np.array([1e3 * s["command"][0] for s in in_place])
-    got = np.array([1e3 * (s["apex_median_m"] or np.nan) for s in in_place])
-    apex_ax.plot(asked, asked, "k:", label="apex = command")
-    low, high = (
-        [1e3 * (s["apex_p10_m"] or np.nan) for s in in_place],
-        [1e3 * (s["apex_p90_m"] or np.nan) for s in in_place],
-    )
-    apex_ax.fill_between(asked, low, high, alpha=0.25, label="10th-90th percentile")
-    apex_ax.plot(asked, got, "o-", label="median apex")
+    apex_ax.plot(*[[1e3 * s["command"][0] for s in in_place]] * 2, "k:", label="apex = command")
+    for hold in sorted({s["hold"] for s in in_place}):
+        cells = [s for s in in_place if s["hold"] == hold]
+        asked = np.array([1e3 * s["command"][0] for s in cells])
+        rate = f"{meta['control_frequency_hz'] / hold:g} Hz"
+        low = [1e3 * (s["apex_p10_m"] or np.nan) for s in cells]
+        high = [1e3 * (s["apex_p90_m"] or np.nan) for s in cells]
+        line = apex_ax.plot(asked, [1e3 * (s["apex_median_m"] or np.nan) for s in cells], "o-")[0]
+        line.set_label(f"median apex, deciding at {rate}")
+        apex_ax.fill_between(
+            asked, low, high, alpha=0.2, color=line.get_color(), label="10th-90th percentile"
+        )
     apex_ax.axhline(1e3 * meta["limit_m"], color="tab:red", lw=0.8, label="limit study's highest hop")
     apex_ax.set(xlabel="commanded apex (mm)", ylabel="apex: foot clearance (mm)", title="hops in place")
     apex_ax.legend(fontsize=8)
