@@ -266,7 +266,8 @@ def _progress_lines(name: str, evaluator: Any, every_s: float = Progress.PLAIN_E
     def tick() -> None:
         while not finished.wait(every_s):
             done = evaluator.episodes_done - before
-            doing = "compiling and running its first batch" if done == 0 else f"{done} episodes finished"
+            first = "running" if evaluator.engine == "native" else "compiling and running"
+            doing = f"{first} its first batch" if done == 0 else f"{done} episodes finished"
             say(f"{name}: {time.perf_counter() - t0:.0f} s, {doing}")
 
     threading.Thread(target=tick, daemon=True).start()

@@ -398,7 +398,7 @@ for name, mask in (("bottom cables", bottom), ("top cables", top)):
     axes[1].plot(t[window], record["tension"][window][:, mask].mean(1), label=name)
     axes[2].plot(t[window], 1e3 * record["rest"][window][:, mask].mean(1), label=name)
 for ax in axes:
-    for name, i in phases.items():
+    for i in phases.values():
         ax.axvline(t[i], color="k", ls=":", lw=0.8)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)

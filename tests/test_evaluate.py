@@ -235,19 +235,20 @@ def test_cli_evaluate(outputs, tmp_path: Path, capsys: pytest.CaptureFixture[str
 
 def test_evaluate_says_what_it_is_doing_while_its_batches_run(capsys: pytest.CaptureFixture[str]) -> None:
     """Between the compile line and the table, a line every period: first that the first batch is
-    compiling and running, then the episodes this experiment finished; none once it is over."""
-    evaluator = types.SimpleNamespace(episodes_done=7)  # finished by an earlier experiment
-    with cli._progress_lines("heights", evaluator, every_s=0.05):
-        time.sleep(0.3)
-        evaluator.episodes_done += 40
-        time.sleep(0.3)
-    time.sleep(0.2)
-    lines = capsys.readouterr().err.splitlines()
-    assert len(lines) >= 4
-    assert all(line.startswith("hopper-mjx: heights: ") for line in lines)
-    assert lines[0].endswith(" s, compiling and running its first batch")
-    assert lines[-1].endswith(" s, 40 episodes finished")
-    assert capsys.readouterr().err == ""
+    compiling (MJX) and running, then the episodes this experiment finished; none once it is over."""
+    for engine, first in (("mjx", "compiling and running"), ("native", "running")):
+        evaluator = types.SimpleNamespace(episodes_done=7, engine=engine)  # 7 from an earlier experiment
+        with cli._progress_lines("heights", evaluator, every_s=0.05):
+            time.sleep(0.3)
+            evaluator.episodes_done += 40
+            time.sleep(0.3)
+        time.sleep(0.2)
+        lines = capsys.readouterr().err.splitlines()
+        assert len(lines) >= 4
+        assert all(line.startswith("hopper-mjx: heights: ") for line in lines)
+        assert lines[0].endswith(f" s, {first} its first batch")
+        assert lines[-1].endswith(" s, 40 episodes finished")
+        assert capsys.readouterr().err == ""
 
 
 @pytest.mark.parametrize("state", ["missing", "empty", "foreign", "run"])

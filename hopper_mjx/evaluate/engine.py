@@ -153,8 +153,8 @@ class Evaluator:
         rngs = jnp.tile(jax.random.split(jax.random.PRNGKey(seed), episodes), (c, 1))
         args = (self.rows(policy, "policy", c * episodes), rngs, conditions.per_episode(episodes))
         steps, task = self._stored("final_task", self._final_tasks, (), *args)(*args)
-        self.episodes_done += c * episodes
         task = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(c, episodes, *x.shape[1:]), task)
+        self.episodes_done += c * episodes  # after the results are here: the call returns before
         return np.asarray(steps).reshape(c, episodes) * self.env.dt, task
 
     def _stored(self, name: str, function: Any, variant: tuple[Any, ...], *args: Any) -> Any:

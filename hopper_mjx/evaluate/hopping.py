@@ -283,7 +283,7 @@ def plot_hops(path: Path, summaries: list[dict[str, Any]], meta: dict[str, Any])
         )
     apex_ax.axhline(1e3 * meta["limit_m"], color="tab:red", lw=0.8, label="limit study's highest hop")
     apex_ax.set(xlabel="commanded apex (mm)", ylabel="apex: foot clearance (mm)", title="hops in place")
-    apex_ax.legend(fontsize=8)
+    apex_ax.legend(fontsize=7, loc="lower right")
     for s in summaries:
         if s["landing_error_median_rel"] is None:
             continue
