@@ -37,6 +37,12 @@ def count(cell: dict[str, Any]) -> list[int]:
     return [round(cell["standing_fraction"] * cell["sequences"]), cell["sequences"]]
 
 
+def inside(mjx: dict[str, Any], native: dict[str, Any]) -> bool:
+    """Whether the native share of sequences ending standing lies in MJX's 95% interval."""
+    low, high = wilson_interval(*count(mjx))
+    return low - 1e-9 <= native["standing_fraction"] <= high + 1e-9
+
+
 def table(cells: dict[str, list[dict[str, Any]]]) -> tuple[list[str], list[list[Any]]]:
     columns = [
         "cell",
@@ -52,14 +58,12 @@ def table(cells: dict[str, list[dict[str, Any]]]) -> tuple[list[str], list[list[
     rows = []
     for i, cell in enumerate(cells["mjx"]):
         native = cells["native"][i]
-        low, high = cell["standing_ci95"]
-        inside = low - 1e-9 <= native["standing_fraction"] <= high + 1e-9
         rows.append(
             [
                 cell["cell"],
                 count(cell),
                 count(native),
-                "yes" if inside else "no",
+                "yes" if inside(cell, native) else "no",
                 both(cells, i, "hops_median", digits=0),
                 both(cells, i, "apex_median_m", 1e3, 1),
                 both(cells, i, "apex_error_median_rel"),
@@ -105,23 +109,28 @@ def goals(cells: dict[str, list[dict[str, Any]]], limit_m: float) -> tuple[list[
         " / ".join(f"{highest(e) * 1e3:.1f} mm = {highest(e) / limit_m:.0%}" for e in ENGINES)
         + f" of {limit_m * 1e3:.1f} mm",
     )
-    worst = {e: max(c["apex_error_median_rel"] for c in cells[e] if in_place(c)) for e in ENGINES}
-    worst90 = {e: max(c["apex_error_p90_rel"] for c in cells[e] if in_place(c)) for e in ENGINES}
-    add(
+
+    def bound(goal: str, key: str, pick: Any, limit: float, at_most: bool) -> None:
+        """A goal on the worst cell `pick` selects: `key` at most (or at least) `limit` everywhere."""
+        extreme = {e: (max if at_most else min)(c[key] for c in cells[e] if pick(c)) for e in ENGINES}
+        met = [extreme[e] <= limit if at_most else extreme[e] >= limit for e in ENGINES]
+        word = "worst " if at_most else "least "
+        add(goal, met, word + " / ".join(f"{extreme[e]:.0%}" for e in ENGINES))
+
+    bound(
         "apex error median <= 10% of the command at every commanded height",
-        every(lambda c: c["apex_error_median_rel"] <= 0.10, in_place),
-        "worst " + " / ".join(f"{worst[e]:.0%}" for e in ENGINES),
+        "apex_error_median_rel",
+        in_place,
+        0.10,
+        True,
     )
-    add(
-        "apex error p90 <= 20% at every commanded height",
-        every(lambda c: c["apex_error_p90_rel"] <= 0.20, in_place),
-        "worst " + " / ".join(f"{worst90[e]:.0%}" for e in ENGINES),
-    )
-    least = {e: min(c["standing_fraction"] for c in cells[e] if commanded(c)) for e in ENGINES}
-    add(
+    bound("apex error p90 <= 20% at every commanded height", "apex_error_p90_rel", in_place, 0.20, True)
+    bound(
         ">= 95% of 10-hop sequences end standing at every commanded cell",
-        [least[e] >= 0.95 for e in ENGINES],
-        "least " + " / ".join(f"{least[e]:.0%}" for e in ENGINES),
+        "standing_fraction",
+        commanded,
+        0.95,
+        False,
     )
     still = {e: next(c for c in cells[e] if c["command"][0] == 0.0) for e in ENGINES}
     add(
@@ -132,23 +141,15 @@ def goals(cells: dict[str, list[dict[str, Any]]], limit_m: float) -> tuple[list[
             for e in ENGINES
         ),
     )
-    landing = {e: max(c["landing_error_median_rel"] for c in cells[e] if directional(c)) for e in ENGINES}
-    add(
+    bound(
         "directional hops: landing error median <= 25% of the distance in every direction",
-        every(lambda c: c["landing_error_median_rel"] <= 0.25, directional),
-        "worst " + " / ".join(f"{landing[e]:.0%}" for e in ENGINES),
+        "landing_error_median_rel",
+        directional,
+        0.25,
+        True,
     )
-    least_held = {e: min(c["standing_fraction"] for c in cells[e] if held(c)) for e in ENGINES}
-    add(
-        "held at 500 Hz: >= 90% of sequences end standing",
-        [least_held[e] >= 0.90 for e in ENGINES],
-        "least " + " / ".join(f"{least_held[e]:.0%}" for e in ENGINES),
-    )
-    outside = []
-    for i, c in enumerate(cells["mjx"]):
-        low, high = wilson_interval(*count(c))
-        if not low - 1e-9 <= cells["native"][i]["standing_fraction"] <= high + 1e-9:
-            outside.append(c["cell"])
+    bound("held at 500 Hz: >= 90% of sequences end standing", "standing_fraction", held, 0.90, False)
+    outside = [c["cell"] for c, n in zip(cells["mjx"], cells["native"], strict=True) if not inside(c, n)]
     add(
         "native success inside MJX's 95% interval at every cell",
         [not outside],
