@@ -320,6 +320,7 @@ HOPPING = [
     (
         "code",
         """\
+import dataclasses
 import json
 import tempfile
 from pathlib import Path
@@ -333,7 +334,7 @@ from hopper_mjx import native
 from hopper_mjx.conditions import Conditions
 from hopper_mjx.config import from_dict
 from hopper_mjx.env import HopperEnv
-from hopper_mjx.evaluate.hopping import HOP_LIMIT_M, hop_experiment, hop_phases
+from hopper_mjx.evaluate.hopping import HOP_HORIZON_STEPS, HOP_LIMIT_M, hop_experiment, hop_phases
 from hopper_mjx.policy import load_policy
 
 root = Path.cwd() if (Path.cwd() / "policies").exists() else Path.cwd().parent
@@ -421,7 +422,8 @@ fig.tight_layout()
         "code",
         """\
 out = Path(tempfile.mkdtemp())
-table = hop_experiment(native.NativeEvaluator(env), policy, out, episodes=EPISODES, seed=1, media=False)
+sequences = HopperEnv(dataclasses.replace(env.params, horizon_steps=HOP_HORIZON_STEPS))  # 20 s to stand
+table = hop_experiment(native.NativeEvaluator(sequences), policy, out, episodes=EPISODES, seed=1, media=False)
 for row in table:
     print(row)
 display(Image(filename=str(out / "hop.png")))
