@@ -468,7 +468,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, help="folder for the figures and tables")
     p.add_argument(
-        "--episodes", type=int, help="seeded episodes per condition (default 10; long: 4; frames: 1)"
+        "--episodes",
+        type=int,
+        help="seeded episodes per condition (default 10; long: 4; frames: 1; hop: 100 sequences per cell)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the episodes' starts")
     p.add_argument(

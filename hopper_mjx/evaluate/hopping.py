@@ -63,7 +63,7 @@ def hop_cells(limit_m: float = HOP_LIMIT_M, control_hz: float = 1000.0) -> list[
         for f in APEX_FRACTIONS
     ]
     hold = max(1, round(control_hz / HELD_HZ))
-    cells += [{**c, "kind": f"{c['kind']}, held {control_hz / hold:g} Hz", "hold": hold} for c in cells[:]]
+    cells += [{**c, "kind": f"{c['kind']}, held {control_hz / hold:g} Hz", "hold": hold} for c in cells]
     middle = APEX_FRACTIONS[len(APEX_FRACTIONS) // 2] * limit_m
     for distance in DISTANCES_M:
         for k in range(DIRECTIONS):
