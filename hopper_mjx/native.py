@@ -501,31 +501,31 @@ class NativeEvaluator:
         self, policy: LinearPolicy, controller: str, conditions, episodes: int, seed: int
     ) -> np.ndarray:
         """Episode lengths (s), shape (conditions, episodes), from the seeds the MJX evaluator uses."""
+        c, specs = self._grid(controller, conditions, episodes, seed)
+        steps = np.array([s for s, _ in self._map(policy, specs)])
+        self.episodes_done += len(specs)
+        return steps.reshape(c, episodes) * self.env.dt
+
+    def _grid(
+        self, controller: str, conditions: Conditions, episodes: int, seed: int
+    ) -> tuple[int, list[EpisodeSpec]]:
+        """(conditions, the episodes' specs, condition-major): episode e of every condition starts
+        from the e-th seeded start of `seed`, as in the MJX evaluator."""
         c = len(conditions.hold)
         rngs = np.tile(np.asarray(jax.random.split(jax.random.PRNGKey(seed), episodes)), (c, 1))
         rows = conditions.per_episode(episodes)
         qpos, qvel = self.starts(rngs, rows)
-        specs = [
+        return c, [
             EpisodeSpec(qpos[i], qvel[i], controller, rows.row(i), noise_seed=seed * 1_000_003 + i)
             for i in range(c * episodes)
         ]
-        steps = np.array([s for s, _ in self._map(policy, specs)])
-        self.episodes_done += len(specs)
-        return steps.reshape(c, episodes) * self.env.dt
 
     def final_task(
         self, policy: LinearPolicy, conditions: Conditions, episodes: int, seed: int
     ) -> tuple[np.ndarray, Any]:
         """As `Evaluator.final_task`: lengths (s) and the task's state at each episode's end, leaves
         of shape (condition, episode, ...), from the seeds the MJX evaluator uses."""
-        c = len(conditions.hold)
-        rngs = np.tile(np.asarray(jax.random.split(jax.random.PRNGKey(seed), episodes)), (c, 1))
-        rows = conditions.per_episode(episodes)
-        qpos, qvel = self.starts(rngs, rows)
-        specs = [
-            EpisodeSpec(qpos[i], qvel[i], "policy", rows.row(i), noise_seed=seed * 1_000_003 + i)
-            for i in range(c * episodes)
-        ]
+        c, specs = self._grid("policy", conditions, episodes, seed)
         results = self._map(policy, specs, final_task)
         self.episodes_done += len(specs)
         task = jax.tree_util.tree_map(

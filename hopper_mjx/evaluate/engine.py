@@ -106,9 +106,7 @@ class Evaluator:
         """Episode lengths (s), shape (conditions, episodes), all in one batch; episode e of every
         condition starts from the same seed, the e-th of `jax.random.split(PRNGKey(seed), episodes)`.
         `conditions` has one row per condition, or (condition, episode) rows (`Conditions.per_episode`)."""
-        c = len(conditions.hold)
-        rngs = jnp.tile(jax.random.split(jax.random.PRNGKey(seed), episodes), (c, 1))
-        rows = conditions.per_episode(episodes)
+        c, rngs, rows = self._grid(conditions, episodes, seed)
         vary = rows.scales_parameters()
         args = (self.rows(policy, controller, c * episodes), rngs, rows)
         lengths = self._lengths_varying_parameters if vary else self._lengths
@@ -149,13 +147,20 @@ class Evaluator:
     ) -> tuple[np.ndarray, Any]:
         """As `lengths_s` for the policy, with the task's state at each episode's end (its leaves of
         shape (condition, episode, ...)): what a task accumulates, the hop task's log of hops."""
-        c = len(conditions.hold)
-        rngs = jnp.tile(jax.random.split(jax.random.PRNGKey(seed), episodes), (c, 1))
-        args = (self.rows(policy, "policy", c * episodes), rngs, conditions.per_episode(episodes))
+        c, rngs, rows = self._grid(conditions, episodes, seed)
+        args = (self.rows(policy, "policy", c * episodes), rngs, rows)
         steps, task = self._stored("final_task", self._final_tasks, (), *args)(*args)
         task = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape(c, episodes, *x.shape[1:]), task)
         self.episodes_done += c * episodes  # after the results are here: the call returns before
         return np.asarray(steps).reshape(c, episodes) * self.env.dt, task
+
+    @staticmethod
+    def _grid(conditions: Conditions, episodes: int, seed: int) -> tuple[int, jax.Array, Conditions]:
+        """(conditions, keys, flat rows) of `lengths_s`' grid: episode e of every condition starts
+        from the e-th key of `jax.random.split(PRNGKey(seed), episodes)`."""
+        c = len(conditions.hold)
+        rngs = jnp.tile(jax.random.split(jax.random.PRNGKey(seed), episodes), (c, 1))
+        return c, rngs, conditions.per_episode(episodes)
 
     def _stored(self, name: str, function: Any, variant: tuple[Any, ...], *args: Any) -> Any:
         """`function` (one of this evaluator's jitted programs, `variant` saying which) for `args`'
