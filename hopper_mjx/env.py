@@ -357,6 +357,10 @@ class HopperPhysics:
         offset = xp.tensordot(self._foot_local, rot, axes=([0], [1]))
         return qpos[..., self.leg_qadr : self.leg_qadr + 3] + xp.moveaxis(offset, 0, -1)
 
+    def clearance(self, qpos: jax.Array, xp: Any = jnp) -> jax.Array:
+        """Height (m) of the foot cap's lowest point above the floor, for states `qpos` (leading axes)."""
+        return self.foot(qpos, xp)[..., 2] - self.foot_radius
+
     def yaw(self, qpos: jax.Array, xp: Any = jnp) -> jax.Array:
         """The frame's yaw (radians) for states `qpos` (leading axes), as in `angles`."""
         w, x, y, z = (qpos[..., self.frame_qadr + i] for i in range(3, 7))

@@ -382,7 +382,7 @@ for _ in range(round(SECONDS / (env.dt * env.action_repeat))):
     if deciding.size:
         episode.decide(deciding, decide(episode.sensed(deciding)))
     episode.sense(episode.advance())
-    record["gap"].append(env.foot(data.qpos, np)[2] - env.foot_radius)
+    record["gap"].append(env.clearance(data.qpos, np))
     record["frame_z"].append(data.qpos[env.frame_qadr + 2])
     record["rest"].append(data.act.copy())
     record["tension"].append(-data.actuator_force.copy())

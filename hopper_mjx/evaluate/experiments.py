@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import mujoco
 import numpy as np
 
 from hopper_mjx import __version__
@@ -409,18 +408,6 @@ def long_experiment(
     return table
 
 
-def _foot_gaps(model: mujoco.MjModel, qpos: np.ndarray) -> np.ndarray:
-    """Height (m) of the foot cap's lowest point above the floor, per recorded qpos."""
-    data = mujoco.MjData(model)
-    foot, radius = model.site("n4").id, model.geom("n4").size[0]
-    gaps = []
-    for q in qpos:
-        data.qpos[:] = q
-        mujoco.mj_kinematics(model, data)
-        gaps.append(data.site_xpos[foot, 2] - radius)
-    return np.array(gaps)
-
-
 def strip_indices(t: np.ndarray, gaps: np.ndarray, length_s: float) -> list[int]:
     """Record indices for the strip: the drop, mid-fall, touchdown, then STRIP_AFTER_TOUCHDOWN_S after it
     and the end of the trace (or of the episode, if it fell)."""
@@ -449,7 +436,7 @@ def frames_experiment(
     shown = t <= lengths[0] + 1e-9
     qpos, act = records["qpos"][0][shown], records["act"][0][shown]
     t = t[shown]
-    gaps = _foot_gaps(env.mj_model, qpos)
+    gaps = env.clearance(qpos.astype(np.float64), np)
     images = render_frames(env.mj_model, qpos, act, width=width, height=height)
 
     outputs = Outputs(out)

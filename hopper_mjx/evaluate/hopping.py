@@ -201,10 +201,10 @@ def write_sequence(
     t = np.arange(count + 1) * every * control_s
     shown = t <= lengths[0] + 1e-9
     qpos, act, t = records["qpos"][0][shown], records["act"][0][shown], t[shown]
-    foot = env.foot(qpos.astype(np.float64), np)
-    gaps = foot[:, 2] - env.foot_radius
+    gaps = env.clearance(qpos.astype(np.float64), np)
     # Fixed, near the floor's level and on the stance's foot, so that the floor shows under the foot.
-    camera = Camera(distance=0.5, elevation=-3.0, lookat=(float(foot[-1, 0]), float(foot[-1, 1]), 0.12))
+    x, y, _ = env.foot(qpos[-1].astype(np.float64), np)
+    camera = Camera(distance=0.5, elevation=-3.0, lookat=(float(x), float(y), 0.12))
     video = render_frames(env.mj_model, qpos[::4], act[::4], camera=camera, width=480, height=360)
     outputs.write("sequence.mp4", lambda tmp: save_mp4(tmp, video, fps=1.0 / (4 * every * control_s)))
     picks = hop_phases(gaps, qpos[:, env.frame_qadr + 2], env.params.task.flight_clearance_m, STRIP_HOP)
