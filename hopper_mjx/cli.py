@@ -297,8 +297,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> None:
 
     out = Path(args.out)
     task = env_params.task.name
-    names = [n for n, e in ev.EXPERIMENTS.items() if e.task in (None, task)]
-    if args.experiment != "all":
+    if args.experiment == "all":
+        names = [n for n, e in ev.EXPERIMENTS.items() if e.task in (None, task)]
+    else:
         names = [args.experiment]
         try:
             ev.check_controllers(args.experiment, args.controllers)
