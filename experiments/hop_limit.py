@@ -1,4 +1,4 @@
-"""How high can the tensegrity hopper hop and still land standing?
+"""How high, and how far, can the tensegrity hopper hop and still land standing?
 
 Nothing in the project leaves the floor on purpose: the shipped policies were trained to stand and
 were never asked to hop. A first probe (open-loop schedules of two symmetric
@@ -30,11 +30,19 @@ Why these choices:
   search is restarted around its best with the spread reset, the usual remedy for the
   cross-entropy method's early convergence.
 - Two seeds: a search that finds a height only once has not found the robot's limit.
+- `--goal distance`: the longest single hop in one direction (`--direction-deg`, in the stance's
+  heading axes: 0 points between two frame corners, 45 at one). A forward hop cannot come from
+  symmetric channels, so two more channels tilt the pull: the bottom and the top cables lengthened on
+  the direction's side and shortened on the other, each in proportion to its corner's reach along the
+  direction (read from the MJCF's sites). The score is the foot's displacement along the direction
+  from the stance to the touchdown, the hop task's measure of a landing; a rollout that does not leave
+  the floor scores `NO_HOP_PENALTY_MM` less than the same displacement made by a hop, and a fall
+  FALL_PENALTY_MM less.
 - `--search-cache`: one seed's search takes most of ten minutes on two cores, so each seed can be
   searched in a run of its own and the last run reuses them (the same settings, checked).
 
-Usage: python experiments/hop_limit.py [--seeds 0 1] [--rounds 20] [--rollouts 512]
-       [--refine-rounds 8] [--search-cache FOLDER] [--help]
+Usage: python experiments/hop_limit.py [--goal height|distance] [--direction-deg 0] [--seeds 0 1]
+       [--rounds 20] [--rollouts 512] [--refine-rounds 8] [--search-cache FOLDER] [--help]
 """
 
 from __future__ import annotations
@@ -64,13 +72,17 @@ from hopper_mjx.config import from_dict
 from hopper_mjx.env import HopperEnv, HopperPhysics, State, quat_to_mat
 from hopper_mjx.native import Episodes, EpisodeSpec, NativePolicy
 from hopper_mjx.policy import LinearPolicy, load_policy
+from hopper_mjx.render import Camera, render_frames, save_mp4
 from hopper_mjx.report import provenance_here
 from hopper_mjx.rollout import device_mesh
 
 FALL_PENALTY_MM = 1000.0
 """What a rollout that leaves the tilt limits loses from its score (mm of foot clearance)."""
-TRACE_FIELDS = 18
-"""A traced step: foot clearance, frame COM height, the 8 rest lengths, the 8 cable tensions."""
+NO_HOP_PENALTY_MM = 500.0
+"""What a standing rollout that never hopped loses from its distance score (mm)."""
+TRACE_FIELDS = 20
+"""A traced step: foot clearance, frame COM height, the 8 rest lengths, the 8 cable tensions, the
+foot's world x and y."""
 
 Rollouts = Callable[[np.ndarray], tuple[dict[str, np.ndarray], np.ndarray | None]]
 """(parameter rows) -> (their trackers, their traces or None)."""
@@ -115,9 +127,63 @@ class Protocol:
         )
 
 
-def channels(task: HopperPhysics) -> tuple[list[str], np.ndarray]:
-    """The symmetric channels and their (channels, 8) map onto the cables."""
-    return ["bottom cables (from n4)", "top cables (from n5)"], task.bottom_and_top_cables()
+@dataclasses.dataclass(frozen=True)
+class Goal:
+    """What the search maximises: the apex ("height") or the hop's length along `direction` (radians
+    from the heading x axis, "distance")."""
+
+    name: str
+    direction: float
+
+    def world_direction(self, task: HopperPhysics, qpos: np.ndarray) -> np.ndarray:
+        """The direction as a world xy unit vector, in the heading axes of the stance `qpos`."""
+        angle = float(task.yaw(np.asarray(qpos, np.float64), np)) + self.direction
+        return np.array([math.cos(angle), math.sin(angle)])
+
+    def along_mm(
+        self, t: dict[str, np.ndarray], key: str, stance: dict[str, Any], way: np.ndarray
+    ) -> np.ndarray:
+        """The foot's displacement (mm) along `way` from the stance to the tracked position `key`."""
+        return 1000.0 * (np.asarray(t[key]) - np.asarray(stance["foot_xy"])) @ way
+
+    def score_mm(self, t: dict[str, np.ndarray], stance: dict[str, Any], way: np.ndarray) -> np.ndarray:
+        """The search's score (mm), less FALL_PENALTY_MM for a rollout that did not stay up to its end:
+        the peak foot clearance, or the displacement at touchdown (at the end, less
+        NO_HOP_PENALTY_MM, for a rollout that never hopped)."""
+        stood = t["upright"] >= t["end"]
+        fall = np.where(stood, 0.0, FALL_PENALTY_MM)
+        if self.name == "height":
+            return 1000.0 * t["peak"] - fall
+        hopped = t["touchdown"] >= 0
+        moved = np.where(
+            hopped,
+            self.along_mm(t, "touchdown_xy", stance, way),
+            self.along_mm(t, "last_xy", stance, way) - NO_HOP_PENALTY_MM,
+        )
+        return moved - fall
+
+    def measure_mm(self, s: dict[str, Any]) -> float:
+        """A summarised rollout's result by this goal (mm)."""
+        return s["clearance_mm"] if self.name == "height" else s["along_touchdown_mm"]
+
+
+def channels(task: HopperPhysics, goal: Goal) -> tuple[list[str], np.ndarray]:
+    """The channels and their (channels, 8) map onto the cables: the bottom and the top cables
+    together, and for a distance goal the same two tilted toward the direction (each cable weighted
+    by its frame corner's reach along it, the largest 1)."""
+    names, mix = ["bottom cables (from n4)", "top cables (from n5)"], task.bottom_and_top_cables()
+    if goal.name == "height":
+        return names, mix
+    corners = [
+        next(s for s in ends if s not in ("n4", "n5"))
+        for ends in task.interface()["action"]["cables"].values()
+    ]
+    xy = np.array([task.mj_model.site(c).pos[:2] for c in corners])
+    reach = xy @ np.array([math.cos(goal.direction), math.sin(goal.direction)])
+    reach = reach / np.max(np.abs(reach))
+    degrees = f"{math.degrees(goal.direction):g} deg"
+    tilted = [f"bottom cables tilted to {degrees}", f"top cables tilted to {degrees}"]
+    return names + tilted, np.concatenate([mix, mix * reach])
 
 
 class Measures:
@@ -127,9 +193,8 @@ class Measures:
     def __init__(self, task: HopperPhysics):
         m = task.mj_model
         frame, leg = task.frame_body, m.body("leg").id
+        self.task = task
         self.frame_qadr, self.leg_qadr = task.frame_qadr, task.leg_qadr
-        self.foot_local = np.array(m.site("n4").pos)
-        self.foot_radius = float(m.geom("n4").size[0])
         self.frame_ipos, self.leg_ipos = np.array(m.body_ipos[frame]), np.array(m.body_ipos[leg])
         self.frame_mass, self.leg_mass = float(m.body_mass[frame]), float(m.body_mass[leg])
         self.mass = self.frame_mass + self.leg_mass
@@ -142,13 +207,15 @@ class Measures:
         return qpos[..., qadr + 2] + xp.tensordot(local, z_row, axes=([0], [0]))
 
     def __call__(self, qpos: Any, ten_length: Any, act: Any, force: Any, xp: Any) -> dict[str, Any]:
-        """Foot clearance (m: the foot cap's gap to the floor), frame and robot COM heights (m),
-        the largest cable tension (N) and the cables' elastic energy (J)."""
+        """Foot clearance (m: the foot cap's gap to the floor) and world xy, frame and robot COM
+        heights (m), the largest cable tension (N) and the cables' elastic energy (J)."""
+        foot = self.task.foot(qpos, xp)
         frame_z = self._height(qpos, self.frame_qadr, self.frame_ipos, xp)
         leg_z = self._height(qpos, self.leg_qadr, self.leg_ipos, xp)
         elastic = xp.clip(self.stiffness * (ten_length - act), 0.0, self.max_tension)
         return {
-            "clear": self._height(qpos, self.leg_qadr, self.foot_local, xp) - self.foot_radius,
+            "clear": foot[..., 2] - self.task.foot_radius,
+            "foot_xy": foot[..., :2],
             "frame_z": frame_z,
             "com_z": (self.frame_mass * frame_z + self.leg_mass * leg_z) / self.mass,
             "tension": xp.max(xp.clip(-force, 0.0, None), axis=-1),
@@ -189,6 +256,9 @@ def start_tracks(m: dict[str, Any], shape: tuple[int, ...], p: Protocol, xp: Any
         "ground_elastic": full(m["elastic"], f),
         "elastic_last": full(m["elastic"], f),
         "takeoff_elastic": full(0.0, f),
+        "takeoff_xy": xp.broadcast_to(m["foot_xy"], (*shape, 2)).astype(f),
+        "touchdown_xy": xp.broadcast_to(m["foot_xy"], (*shape, 2)).astype(f),
+        "last_xy": xp.broadcast_to(m["foot_xy"], (*shape, 2)).astype(f),
         "end": full(p.max_steps, i),
         "upright": full(0, i),
         "finished": full(False, b),
@@ -206,7 +276,11 @@ def track(
     after the apex or at the schedule's end. A rollout ends `stand_steps` after its touchdown, or
     `tail_steps` after the schedule's end if it has not hopped, or when it leaves the tilt limits;
     a finished rollout's trackers stay as they were."""
-    where = xp.where
+
+    def where(c: Any, a: Any, b: Any) -> Any:
+        """xp.where with a per-rollout condition that also selects (rollout, 2) positions."""
+        return xp.where(xp.reshape(c, xp.shape(c) + (1,) * (xp.ndim(a) - xp.ndim(c))), a, b)
+
     air = m["clear"] > p.flight_threshold
     before = t["apex"] < 0
     lift = air & ~t["airborne"] & before
@@ -237,6 +311,9 @@ def track(
         ),
         "elastic_last": m["elastic"],
         "takeoff_elastic": where(lift, t["elastic_last"], t["takeoff_elastic"]),
+        "takeoff_xy": where(lift, m["foot_xy"], t["takeoff_xy"]),
+        "touchdown_xy": where((touchdown >= 0) & (t["touchdown"] < 0), m["foot_xy"], t["touchdown_xy"]),
+        "last_xy": m["foot_xy"],
         "end": end,
         "upright": upright,
         "finished": (k + 1 >= end) | ~alive,
@@ -281,7 +358,9 @@ def make_rollouts(
             m = measures(d.qpos, d.ten_length, d.act, d.actuator_force, jnp)
             t_new = track(t, k, m, ~new.done, new.steps - steps0, p, jnp)
             if record:
-                row = jnp.concatenate([m["clear"][None], m["frame_z"][None], d.act, m["tensions"]])
+                row = jnp.concatenate(
+                    [m["clear"][None], m["frame_z"][None], d.act, m["tensions"], m["foot_xy"]]
+                )
                 buf = buf.at[k].set(jnp.where(t["finished"], buf[k], row))
             return new, t_new, k + 1, buf
 
@@ -315,22 +394,17 @@ def make_rollouts(
     return rollouts
 
 
-def score_mm(t: dict[str, np.ndarray]) -> np.ndarray:
-    """The search's score: the peak foot clearance (mm), less FALL_PENALTY_MM for a rollout that did
-    not stay up to its end."""
-    stood = t["upright"] >= t["end"]
-    return 1000.0 * t["peak"] - np.where(stood, 0.0, FALL_PENALTY_MM)
-
-
 def cem(
     rollouts: Rollouts,
+    score_mm: Callable[[dict[str, np.ndarray]], np.ndarray],
     p: Protocol,
     mix: np.ndarray,
     args: argparse.Namespace,
     seed: int,
     start: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The cross-entropy search of one seed: per round, sample, score, refit to the elite. Keeps the
+    """The cross-entropy search of one seed: per round, sample, score (`score_mm`, higher is better),
+    refit to the elite. Keeps the
     `--candidates` best rollouts of the whole search (by score) for the full-length check.
 
     With `start` (a finished search), it is the restart that answers the elite's collapse onto one
@@ -342,7 +416,12 @@ def cem(
         rng, rounds, stage = np.random.default_rng(seed), args.rounds, "round"
         mean = np.zeros(n_params)
         std = np.full(n_params, args.init_std_mm / 1000.0)
+        std[:-1].reshape(p.knots, mix.shape[0])[:, 2:] = args.tilt_init_std_mm / 1000.0
         mean[-1], std[-1] = (0.5, 0.3) if fixed_gain is None else (fixed_gain, 0.0)
+        if args.start_schedule is not None:
+            knots, gain = start_schedule(Path(args.start_schedule), p)
+            mean[:-1].reshape(p.knots, mix.shape[0])[:, :2] = knots
+            mean[-1], std[-1] = (gain, 0.1) if fixed_gain is None else (fixed_gain, 0.0)
         best: list[tuple[float, np.ndarray]] = []
     else:
         rng, rounds, stage = np.random.default_rng([seed, 1]), args.refine_rounds, "restart round"
@@ -388,13 +467,28 @@ def cem(
     }
 
 
+def start_schedule(path: Path, p: Protocol) -> tuple[np.ndarray, float]:
+    """The symmetric channels' knots (m) and the feedback gain of the highest MJX hop in an earlier
+    height study's results `path`, for the same knot layout."""
+    kept = json.loads(path.read_text())["best_schedules"].values()
+    best = max(kept, key=lambda b: b["mjx"]["clearance_mm"])
+    knots = np.array(best["knots_mm"]) / 1000.0
+    if knots.shape != (p.knots, 2) or best["interp"] != p.interp:
+        raise SystemExit(f"{path}: its schedule is not {p.knots} {p.interp} knots of 2 channels")
+    return knots, float(best["feedback_gain"])
+
+
 SEARCH_SETTINGS = (
     "policy",
+    "goal",
+    "direction_deg",
     "rounds",
     "rollouts",
     "elite",
     "smoothing",
     "init_std_mm",
+    "tilt_init_std_mm",
+    "start_schedule",
     "std_floor_mm",
     "feedback",
     "knot_ms",
@@ -440,8 +534,11 @@ def cached_search(
     return found
 
 
-def summary(t: dict[str, Any], i: int, m0: dict[str, float], measures: Measures) -> dict[str, Any]:
-    """One rollout's numbers (row i of the trackers)."""
+def summary(
+    t: dict[str, Any], i: int, m0: dict[str, Any], measures: Measures, goal: Goal, way: np.ndarray
+) -> dict[str, Any]:
+    """One rollout's numbers (row i of the trackers); displacements along the world direction `way`
+    and across it (to its left)."""
     hopped = t["touchdown"][i] >= 0
     flight = float(t["touchdown"][i] - t["takeoff"][i]) if hopped and t["takeoff"][i] >= 0 else None
     return {
@@ -458,6 +555,12 @@ def summary(t: dict[str, Any], i: int, m0: dict[str, float], measures: Measures)
         "elastic_peak_j": float(t["ground_elastic"][i]),
         "elastic_stance_j": float(m0["elastic"]),
         "elastic_takeoff_j": float(t["takeoff_elastic"][i]),
+        "along_touchdown_mm": float(goal.along_mm(t, "touchdown_xy", m0, way)[i]),
+        "along_flight_mm": float(
+            goal.along_mm(t, "touchdown_xy", m0, way)[i] - goal.along_mm(t, "takeoff_xy", m0, way)[i]
+        ),
+        "along_end_mm": float(goal.along_mm(t, "last_xy", m0, way)[i]),
+        "across_touchdown_mm": float(goal.along_mm(t, "touchdown_xy", m0, np.array([-way[1], way[0]]))[i]),
         "stood": bool(hopped and t["upright"][i] >= t["end"][i]),
         "upright_ms": int(t["upright"][i]),
     }
@@ -472,9 +575,10 @@ def native_replay(
     mix: np.ndarray,
     p: Protocol,
     settle: int,
-) -> tuple[dict[str, np.ndarray], dict[str, float], np.ndarray]:
+) -> tuple[dict[str, np.ndarray], dict[str, Any], np.ndarray, np.ndarray]:
     """The schedules `thetas` natively in float64, each from its own drop (the MJX start of `key`)
-    and settle under the policy: (trackers, stance measures of row 0, traces)."""
+    and settle under the policy: (trackers, stance measures of row 0 and its qpos, traces, every
+    row's qpos at every step from the stance)."""
     n = len(thetas)
     start = env.reset(key)
     qpos, qvel = np.asarray(start.data.qpos, np.float64), np.asarray(start.data.qvel, np.float64)
@@ -501,6 +605,8 @@ def native_replay(
     t = start_tracks(m0, (n,), p, np)
     knots, gain = split(thetas, p, mix)
     traces = np.zeros((n, p.max_steps, TRACE_FIELDS))
+    poses = np.zeros((n, p.max_steps + 1, env.mj_model.nq))
+    poses[:, 0] = batch.gather(batch.qpos, everyone)
     for k in range(p.max_steps):
         deciding = run.deciding()
         if deciding.size == 0:
@@ -513,13 +619,15 @@ def native_replay(
         m = measured()
         live = ~t["finished"]
         traces[live, k] = np.concatenate(
-            [m["clear"][:, None], m["frame_z"][:, None], run.act, m["tensions"]], axis=1
+            [m["clear"][:, None], m["frame_z"][:, None], run.act, m["tensions"], m["foot_xy"]], axis=1
         )[live]
+        poses[live, k + 1] = batch.gather(batch.qpos, everyone)[live]
         t = track(t, k, m, run.alive.copy(), run.steps - settle, p, np)
         run.alive &= ~t["finished"]
         run.sense(stepped)
     stance = {k_: float(v[0]) for k_, v in m0.items() if np.ndim(v) == 1}
-    return t, stance, traces
+    stance |= {"foot_xy": m0["foot_xy"][0].tolist(), "qpos": poses[0, 0].tolist()}
+    return t, stance, traces, poses
 
 
 def settle_stance(env: HopperEnv, policy: LinearPolicy, key: jax.Array, steps: int) -> State:
@@ -534,24 +642,51 @@ def settle_stance(env: HopperEnv, policy: LinearPolicy, key: jax.Array, steps: i
     return state
 
 
+def video(env: HopperEnv, result: dict[str, Any], path: Path) -> None:
+    """The native replay of a seed's best schedule from the stance to the end of its stand, in real
+    time at 25 fps, the camera fixed on the stance's foot so that a hop's travel shows."""
+    every = 40
+    trace = result["native_trace"]
+    steps = int(np.max(np.flatnonzero(np.any(trace != 0.0, axis=1)))) + 1
+    poses, rest = result["native_poses"][1 : steps + 1 : every], trace[:steps:every, 2:10]
+    x, y = result["native_stance"]["foot_xy"]
+    camera = Camera(distance=0.6, elevation=-3.0, lookat=(float(x), float(y), 0.12))
+    frames = render_frames(env.mj_model, poses, rest, camera=camera, width=480, height=360)
+    save_mp4(path, frames, fps=1000.0 / every)
+
+
+def cable_groups(names: list[str], mix: np.ndarray, goal: Goal) -> list[tuple[str, np.ndarray]]:
+    """The cables the figure draws together: the bottom and the top ones, or for a distance goal
+    each of those split into the direction's side (front) and the other (back)."""
+    if goal.name == "height":
+        return [(names[c], mix[c] > 0) for c in range(2)]
+    groups = []
+    for c, level in enumerate(("bottom", "top")):
+        groups.append((f"{level} cables, front", (mix[c] > 0) & (mix[c + 2] > 0.5)))
+        groups.append((f"{level} cables, back", (mix[c] > 0) & (mix[c + 2] < -0.5)))
+    return groups
+
+
 def figure(
     path: Path,
     results: dict[int, dict[str, Any]],
     best_seed: int,
-    names: list[str],
-    mix: np.ndarray,
+    groups: list[tuple[str, np.ndarray]],
+    goal: Goal,
     takeover_ms: float,
     schedule_ms: float,
     stand_s: float,
 ) -> None:
-    """The best schedule's clearance, rest lengths and tensions (MJX and native) up to shortly after
-    the landing, and the search's best score per round for every seed."""
+    """The best schedule's clearance (and for a distance goal the foot's way along the direction),
+    rest lengths and tensions (MJX and native) up to shortly after the landing, and the search's
+    best score per round for every seed."""
     fig, axes = plt.subplots(4, 1, figsize=(9, 13))
     res = results[best_seed]
-    colours = ("tab:red", "tab:green")
+    colours = ("tab:red", "tab:orange", "tab:green", "tab:olive")[:: 1 if len(groups) == 4 else 2]
     engines = [e for e in ("mjx", "native") if f"{e}_trace" in res]
     touchdown = max(res[e]["touchdown_ms"] for e in engines)
     shown = (touchdown if touchdown > 0 else len(res["mjx_trace"])) + 600
+    way_axis = axes[0].twinx() if goal.name == "distance" else None
     for engine, style in zip(engines, ("-", "--"), strict=False):
         trace, s = res[f"{engine}_trace"], res[engine]
         end = min(int(np.max(np.flatnonzero(np.any(trace != 0.0, axis=1)))) + 1, shown)
@@ -560,12 +695,22 @@ def figure(
         stood = "stood" if s["stood"] else "did not stand"
         label = f"{engine}: apex {s['clearance_mm']:.1f} mm at {s['apex_ms']} ms; {stood} {stand_s:g} s"
         axes[0].plot(ms, clear, style, color="k", lw=1.2, label=label)
-        for c, colour in enumerate(colours):
-            cables = mix[c] > 0
+        if way_axis is not None:
+            stance = res[f"{engine}_stance"]
+            along = 1000.0 * (trace[:end, 18:20] - np.asarray(stance["foot_xy"])) @ res[f"{engine}_way"]
+            way_axis.plot(
+                ms,
+                along,
+                style,
+                color="tab:blue",
+                lw=1.2,
+                label=f"{engine}: foot along the direction, {s['along_touchdown_mm']:.1f} mm at touchdown",
+            )
+        for (name, cables), colour in zip(groups, colours, strict=True):
             rest = 1000.0 * trace[:end, 2:10][:, cables].mean(1)
-            axes[1].plot(ms, rest, style, color=colour, lw=1.2, label=f"{names[c]}, {engine}")
+            axes[1].plot(ms, rest, style, color=colour, lw=1.2, label=f"{name}, {engine}")
             tension = trace[:end, 10:18][:, cables].max(1)
-            axes[2].plot(ms, tension, style, color=colour, lw=1.0, label=f"{names[c]} (largest), {engine}")
+            axes[2].plot(ms, tension, style, color=colour, lw=1.0, label=f"{name} (largest), {engine}")
     apex = res["mjx"]["apex_ms"]
     alone = min(apex + takeover_ms, schedule_ms)
     for i, ax in enumerate(axes[:3]):
@@ -578,27 +723,35 @@ def figure(
     axes[2].set_xlabel(
         f"time since the schedule started (ms); the rest of the {stand_s:g} s stand after landing not shown"
     )
-    axes[0].axhline(47.6, color="tab:blue", lw=0.8, ls=":", label="the earlier probe's 47.6 mm")
+    if goal.name == "height":
+        axes[0].axhline(47.6, color="tab:blue", lw=0.8, ls=":", label="the earlier probe's 47.6 mm")
+        axes[3].axhline(47.6, color="tab:blue", lw=0.8, ls=":", label="probe, 47.6 mm")
     axes[0].axhline(0.0, color="grey", lw=0.6)
     axes[0].set_ylabel("foot clearance (mm)")
     gain = res["theta"][-1]
-    axes[0].set_title(f"seed {best_seed}'s best schedule (feedback gain {gain:.2f}), from the settled stance")
-    axes[1].set_ylabel("rest length, mean of\nthe channel's 4 cables (mm)")
+    aim = "" if goal.name == "height" else f", toward {math.degrees(goal.direction):g} deg"
+    axes[0].set_title(
+        f"seed {best_seed}'s best schedule (feedback gain {gain:.2f}{aim}), from the settled stance"
+    )
+    axes[1].set_ylabel("rest length, mean of\nthe group's cables (mm)")
     axes[2].set_ylabel("cable tension (N)")
     axes[2].axhline(300.0, color="grey", lw=0.6, ls=":")
     for ax in axes[:3]:
         ax.legend(fontsize=8, loc="upper left")
+    if way_axis is not None:
+        way_axis.set_ylabel("foot displacement along\nthe direction (mm)", color="tab:blue")
+        way_axis.legend(fontsize=8, loc="upper right")
     for seed, r in results.items():
         rounds = np.arange(1, len(r["search"]["curve"]) + 1)
         axes[3].plot(rounds, r["search"]["curve"], "o-", ms=3, label=f"seed {seed}")
     restart = next((r["search"]["restart_at"] for r in results.values() if "restart_at" in r["search"]), None)
     if restart is not None:
         axes[3].axvline(restart + 0.5, color="grey", lw=0.8, ls="--", label="restart around the best")
-    axes[3].axhline(47.6, color="tab:blue", lw=0.8, ls=":", label="probe, 47.6 mm")
     axes[3].set_ylim(bottom=0.0)
     axes[3].xaxis.get_major_locator().set_params(integer=True)
     axes[3].set_xlabel("round")
-    axes[3].set_ylabel("best score of the round\n(foot clearance, mm; MJX search)")
+    measure = "foot clearance" if goal.name == "height" else "displacement at touchdown"
+    axes[3].set_ylabel(f"best score of the round\n({measure}, mm; MJX search)")
     axes[3].legend(fontsize=8)
     for ax in axes:
         ax.grid(alpha=0.3)
@@ -608,11 +761,29 @@ def figure(
     plt.close(fig)
 
 
-def row(seed: int, engine: str, rollouts: int | None, s: dict[str, Any]) -> list[Any]:
+DISTANCE_COLUMNS = [
+    "foot displacement along the direction at touchdown (mm)",
+    "of it in flight (mm)",
+    "sideways at touchdown (mm)",
+    "along the direction at the end of the stand (mm)",
+]
+"""The distance goal's columns, after the rollouts used."""
+
+
+def row(seed: int, engine: str, rollouts: int | None, s: dict[str, Any], goal: Goal) -> list[Any]:
+    moved = (
+        []
+        if goal.name == "height"
+        else [
+            round(s[key], 1)
+            for key in ("along_touchdown_mm", "along_flight_mm", "across_touchdown_mm", "along_end_mm")
+        ]
+    )
     return [
         seed,
         engine,
         rollouts,
+        *moved,
         round(s["clearance_mm"], 1),
         round(s["frame_rise_mm"], 1),
         None if s["flight_ms"] is None else round(s["flight_ms"]),
@@ -628,13 +799,26 @@ def main() -> None:
         description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
     parser.add_argument("--policy", default="policies/robust.npz", help="the standing policy")
+    parser.add_argument(
+        "--goal", choices=("height", "distance"), default="height", help="the apex, or one hop's length"
+    )
+    parser.add_argument(
+        "--direction-deg", type=float, default=0.0, help="a distance goal's direction, heading axes"
+    )
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="one search per seed")
     parser.add_argument("--rounds", type=int, default=20)
     parser.add_argument("--rollouts", type=int, default=512, help="rollouts a round")
     parser.add_argument("--elite", type=float, default=0.1, help="share of a round refitted to")
     parser.add_argument("--smoothing", type=float, default=0.7, help="weight of the elite in the refit")
     parser.add_argument("--init-std-mm", type=float, default=10.0, help="first round's spread of a knot")
+    parser.add_argument(
+        "--tilt-init-std-mm", type=float, default=2.0, help="first round's spread of a tilted channel's knot"
+    )
     parser.add_argument("--std-floor-mm", type=float, default=1.0)
+    parser.add_argument(
+        "--start-schedule",
+        help="a height study's results file: the search starts around its highest hop's schedule",
+    )
     parser.add_argument(
         "--feedback",
         default="search",
@@ -672,8 +856,14 @@ def main() -> None:
     parser.add_argument("--stance-seed", type=int, default=0, help="seed of that drop's start")
     parser.add_argument("--chunk", type=int, default=128, help="rows stepped together on each core")
     parser.add_argument("--block", type=int, default=25, help="control steps between end checks")
-    parser.add_argument("--out", default="docs/results/hop_limit.json")
-    parser.add_argument("--figure", default="docs/results/hop_limit.png")
+    parser.add_argument(
+        "--out",
+        help="results file (default docs/results/hop_limit.json, or hop_limit_distance_<deg>deg.json)",
+    )
+    parser.add_argument("--figure", help="figure (default: the results file's name, .png)")
+    parser.add_argument(
+        "--video", help="MP4 of the best native replay (default runs/hop_limit/<results name>.mp4)"
+    )
     parser.add_argument("--no-native", action="store_true", help="skip the native replay")
     parser.add_argument(
         "--search-cache",
@@ -684,6 +874,11 @@ def main() -> None:
     args = parser.parse_args()
     if args.feedback != "search" and not 0.0 <= float(args.feedback) <= 1.0:
         parser.error("--feedback must be 'search' or a number in [0, 1]")
+    stem = "hop_limit" if args.goal == "height" else f"hop_limit_distance_{args.direction_deg:g}deg"
+    args.out = Path(args.out or f"docs/results/{stem}.json")
+    args.figure = Path(args.figure or args.out.with_suffix(".png"))
+    args.video = Path(args.video or f"runs/hop_limit/{args.out.stem}.mp4")
+    goal = Goal(args.goal, math.radians(args.direction_deg))
     cli.prepare_jax("all")
     wall0 = time.perf_counter()
     policy, raw = load_policy(args.policy)
@@ -694,7 +889,7 @@ def main() -> None:
     settle = round(1000 * args.settle_s)
     if settle + check_p.max_steps >= env.params.horizon_steps:
         raise SystemExit("settle + schedule + stand runs past the task's horizon")
-    names, mix = channels(env)
+    names, mix = channels(env, goal)
     key = jax.random.PRNGKey(args.stance_seed)
     t0 = time.perf_counter()
     stance = settle_stance(env, policy, key, settle)
@@ -702,10 +897,11 @@ def main() -> None:
     measures = Measures(env)
     d = stance.data
     m0 = {
-        k: float(v)
+        k: float(v) if k != "foot_xy" else np.asarray(v, np.float64).tolist()
         for k, v in measures(d.qpos, d.ten_length, d.act, d.actuator_force, jnp).items()
         if k != "tensions"
     }
+    way = goal.world_direction(env, np.asarray(d.qpos))
     leg_tilt, frame_tilt = (math.degrees(float(a)) for a in env.tilts(d))
     print(
         f"stance after {args.settle_s:g} s ({time.perf_counter() - t0:.1f} s): foot clearance "
@@ -716,14 +912,24 @@ def main() -> None:
     search = make_rollouts(env, policy, stance, a_stance, mix, search_p, args.chunk, record=False)
     check = make_rollouts(env, policy, stance, a_stance, mix, check_p, args.chunk, record=True)
     a_stance_np = np.asarray(a_stance, np.float64)
+
+    def score(t: dict[str, np.ndarray]) -> np.ndarray:
+        return goal.score_mm(t, m0, way)
+
     results: dict[int, dict[str, Any]] = {}
     for seed in args.seeds:
-        first = cached_search(args, seed, "search", {}, lambda s=seed: cem(search, search_p, mix, args, s))
+        first = cached_search(
+            args, seed, "search", {}, lambda s=seed: cem(search, score, search_p, mix, args, s)
+        )
         found = first
         if args.refine_rounds > 0:
             extra = {"refine_rounds": args.refine_rounds, "refine_std_mm": args.refine_std_mm}
             again = cached_search(
-                args, seed, "restart", extra, lambda s=seed, f=first: cem(search, search_p, mix, args, s, f)
+                args,
+                seed,
+                "restart",
+                extra,
+                lambda s=seed, f=first: cem(search, score, search_p, mix, args, s, f),
             )
             found = again | {
                 "curve": first["curve"] + again["curve"],
@@ -734,13 +940,13 @@ def main() -> None:
             }
         search_s = first["search_s"] + (found["search_s"] if args.refine_rounds > 0 else 0.0)
         t, traces = check(found["candidates"])
-        sums = [summary(t, i, m0, measures) for i in range(len(found["candidates"]))]
+        sums = [summary(t, i, m0, measures, goal, way) for i in range(len(found["candidates"]))]
         standing = [i for i, s in enumerate(sums) if s["stood"]]
-        pick = max(standing, key=lambda i: sums[i]["clearance_mm"]) if standing else 0
+        pick = max(standing, key=lambda i: goal.measure_mm(sums[i])) if standing else 0
         print(
             f"seed {seed}: search {search_s:.0f} s; full-stand check of {len(sums)} candidates "
             f"(search scores {', '.join(f'{s:.1f}' for s in found['candidate_scores'])} mm): "
-            f"{len(standing)} stood {args.stand_s:g} s, chosen #{pick}: {sums[pick]['clearance_mm']:.1f} mm",
+            f"{len(standing)} stood {args.stand_s:g} s, chosen #{pick}: {goal.measure_mm(sums[pick]):.1f} mm",
             flush=True,
         )
         results[seed] = {
@@ -749,23 +955,30 @@ def main() -> None:
             "theta": found["candidates"][pick],
             "mjx": sums[pick],
             "mjx_trace": traces[pick],
+            "mjx_stance": m0,
+            "mjx_way": way,
             "rollouts": found["rollouts"] + len(sums),
         }
     if not args.no_native:
         t0 = time.perf_counter()
         thetas = np.stack([results[s]["theta"] for s in args.seeds])
-        t, m_native, traces = native_replay(env, policy, key, thetas, a_stance_np, mix, check_p, settle)
+        t, m_native, traces, poses = native_replay(
+            env, policy, key, thetas, a_stance_np, mix, check_p, settle
+        )
         print(f"native replay of {len(thetas)} schedules: {time.perf_counter() - t0:.1f} s", flush=True)
+        way_native = goal.world_direction(env, np.asarray(m_native.pop("qpos")))
         for i, seed in enumerate(args.seeds):
-            results[seed]["native"] = summary(t, i, m_native, measures)
+            results[seed]["native"] = summary(t, i, m_native, measures, goal, way_native)
             results[seed]["native_trace"] = traces[i]
+            results[seed]["native_poses"] = poses[i]
             results[seed]["native_stance"] = m_native
-    best_seed = max(args.seeds, key=lambda s: results[s]["mjx"]["clearance_mm"])
+            results[seed]["native_way"] = way_native
+    best_seed = max(args.seeds, key=lambda s: goal.measure_mm(results[s]["mjx"]))
     rows = []
     for seed in args.seeds:
-        rows.append(row(seed, "MJX (float32)", results[seed]["rollouts"], results[seed]["mjx"]))
+        rows.append(row(seed, "MJX (float32)", results[seed]["rollouts"], results[seed]["mjx"], goal))
         if "native" in results[seed]:
-            rows.append(row(seed, "native MuJoCo (float64), replay", None, results[seed]["native"]))
+            rows.append(row(seed, "native MuJoCo (float64), replay", None, results[seed]["native"], goal))
     command = " ".join(["python experiments/hop_limit.py", *sys.argv[1:]])
     reused = [seed for seed in args.seeds if results[seed]["search"].get("reused")]
     if reused:
@@ -786,10 +999,15 @@ def main() -> None:
         }
         for seed in args.seeds
     }
+    if goal.name == "height":
+        asked, cables = "How high the hopper hops", "the bottom and top cables"
+    else:
+        asked = f"How far one hop of the hopper goes toward {args.direction_deg:g} deg (heading axes)"
+        cables = "the bottom and top cables, together and tilted toward the direction"
     out = {
         "title": (
-            f"How high the hopper hops and lands standing: cross-entropy search over {args.schedule_s:g} s "
-            f"schedules of the bottom and top cables ({args.interp}, knots every {args.knot_ms:g} ms) on the "
+            f"{asked} and lands standing: cross-entropy search over {args.schedule_s:g} s "
+            f"schedules of {cables} ({args.interp}, knots every {args.knot_ms:g} ms) on the "
             f"robust policy's stance, {args.rollouts} MJX rollouts a round for {args.rounds} rounds"
             + (f" and {args.refine_rounds} restart rounds around the best" if args.refine_rounds else "")
             + f", the best of {args.candidates} re-run with a {args.stand_s:g} s stand, then replayed native"
@@ -799,6 +1017,7 @@ def main() -> None:
             "seed",
             "engine",
             "rollouts used",
+            *([] if goal.name == "height" else DISTANCE_COLUMNS),
             "foot clearance at apex (mm)",
             "frame COM rise (mm)",
             "flight time (ms)",
@@ -806,35 +1025,45 @@ def main() -> None:
             "potential energy gained at the COM apex / cables' peak elastic energy before take-off (J)",
             f"stood {args.stand_s:g} s after landing",
         ],
-        "decimals": {"foot clearance at apex (mm)": 1, "frame COM rise (mm)": 1, "peak cable tension (N)": 1},
+        "decimals": {
+            key: 1
+            for key in [
+                "foot clearance at apex (mm)",
+                "frame COM rise (mm)",
+                "peak cable tension (N)",
+                *([] if goal.name == "height" else DISTANCE_COLUMNS),
+            ]
+        },
         "rows": rows,
         "stance": {"mjx": m0, "native": results[args.seeds[0]].get("native_stance")},
         "best_schedules": knots_mm,
     }
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=1) + "\n")
     if not args.no_native:
+        groups = cable_groups(names, mix, goal)
         figure(
-            Path(args.figure),
+            args.figure,
             results,
             best_seed,
-            names,
-            mix,
+            groups,
+            goal,
             args.takeover_ms,
             1000 * args.schedule_s,
             args.stand_s,
         )
-    heights = [results[seed]["mjx"]["clearance_mm"] for seed in args.seeds]
-    if len(heights) > 1:
-        spread = (max(heights) - min(heights)) / max(heights)
+        video(env, results[best_seed], args.video)
+    found = [goal.measure_mm(results[seed]["mjx"]) for seed in args.seeds]
+    if len(found) > 1:
+        spread = (max(found) - min(found)) / max(found)
         print(
-            f"seeds' MJX apexes {', '.join(f'{h:.1f}' for h in heights)} mm: "
-            f"spread {100 * spread:.1f}% of the highest"
+            f"seeds' MJX results {', '.join(f'{h:.1f}' for h in found)} mm: "
+            f"spread {100 * spread:.1f}% of the largest"
         )
     print("| " + " | ".join(out["columns"]) + " |")
     for r in rows:
         print("| " + " | ".join("-" if c is None else str(c) for c in r) + " |")
-    print(f"wrote {args.out} and {args.figure}; {time.perf_counter() - wall0:.0f} s in all")
+    print(f"wrote {args.out}, {args.figure} and {args.video}; {time.perf_counter() - wall0:.0f} s in all")
 
 
 if __name__ == "__main__":
