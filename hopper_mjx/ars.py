@@ -27,7 +27,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from hopper_mjx.conditions import ConditionRanges, Conditions, linear_ramp
 from hopper_mjx.config import ARSConfig, PolicyConfig, RuntimeConfig
-from hopper_mjx.env import HopperEnv
+from hopper_mjx.env import OBS_SIZE, HopperEnv
 from hopper_mjx.policy import LinearPolicy
 from hopper_mjx.rollout import Policy, RolloutStats, control_steps, simulate
 from hopper_mjx.symmetry import equivariant_projection, symmetric_statistics
@@ -153,6 +153,10 @@ class ARS:
         )
         symmetric = self.policy_cfg.symmetric
         self.project = equivariant_projection(env) if symmetric else None
+        unexercised = [OBS_SIZE + k for k in env.task.unexercised()]
+        self.exercised = None
+        if unexercised:
+            self.exercised = jnp.ones(env.observation_size, jnp.float32).at[jnp.array(unexercised)].set(0.0)
         self.symmetrize = symmetric_statistics(env) if symmetric else None
         self.iteration = jax.jit(self._iteration)
 
@@ -164,11 +168,14 @@ class ARS:
         return jax.device_put(jax.device_get(state), NamedSharding(self.mesh, PartitionSpec()))
 
     def init(self, seed: int, start: Start | None = None) -> ARSState:
-        """The state before the first iteration: W = 0 and no statistics, or those of `start`."""
+        """The state before the first iteration: W = 0 and no statistics, or those of `start` (its
+        columns on observations the task never exercises zeroed: `HopTask.unexercised`)."""
         weights = jnp.zeros((self.env.action_size, self.env.observation_size))
         normalizer = Normalizer.create(self.env.observation_size)
         if start is not None:
             weights = jnp.asarray(start.weights, jnp.float32)
+            if self.exercised is not None:
+                weights = weights * self.exercised
             normalizer = Normalizer(
                 jnp.asarray(start.mean, jnp.float32),
                 jnp.asarray(start.var, jnp.float32),
@@ -202,6 +209,8 @@ class ARS:
         deltas = jax.random.normal(k_dir, (n, *state.weights.shape))
         if self.project is not None:
             deltas = self.project(deltas)
+        if self.exercised is not None:
+            deltas = deltas * self.exercised
         noise = self.noise_std(state.iteration)
         weights = jnp.concatenate([state.weights + noise * deltas, state.weights - noise * deltas])
         group = cfg.directions_per_condition

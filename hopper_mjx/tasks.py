@@ -137,6 +137,9 @@ class StandTask:
     def starting_weights(self, physics: Any, action_scale: float) -> np.ndarray:
         return np.zeros((len(physics.act0), 0))
 
+    def unexercised(self) -> tuple[int, ...]:
+        return ()
+
     def score(self, lengths: np.ndarray, returns: np.ndarray, dt: float) -> float:
         """What training keeps its best policy by, from an evaluation's episode lengths (simulation
         steps of `dt` s) and returns: the mean episode length (s)."""
@@ -305,6 +308,14 @@ class HopTask:
             weights[:, -1] = (bottom - top) * p.start_drive_m * p.clock_whitening_m / (action_scale * apex)
         return weights
 
+    def unexercised(self) -> tuple[int, ...]:
+        """This task's observations (indices after the body's 44) that read zero in every episode of
+        its configured ranges: the displacement command when `distance_m` is [0, 0]. ARS keeps W's
+        columns on them at zero (`hopper_mjx.ars.ARS`). Perturbing them changes no return, so their
+        weights would only random-walk, and an evaluation that then gives such a command would
+        drive the cables through that noise: an in-place policy told to move tipped over."""
+        return (1, 2) if self.params.distance_m[1] <= 0.0 else ()
+
     def score(self, lengths: np.ndarray, returns: np.ndarray, dt: float) -> float:
         """What training keeps its best policy by: the mean return."""
         return float(returns.mean())
@@ -337,6 +348,7 @@ class HopTask:
                 f"{p.distance_tolerance_m:g} m)^2); at the touchdown of a flight under a zero command, "
                 f"-{p.still_cost * p.hop_reward:g} x min(1, apex / {p.apex_m[0]:g} m)"
             ),
+            "unexercised_observations": [names[k] for k in self.unexercised()],
             "apex_range_m": list(p.apex_m),
             "distance_range_m": list(p.distance_m),
             "stand_share": p.stand_share,

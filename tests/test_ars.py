@@ -8,9 +8,11 @@ import numpy as np
 import optax
 
 from hopper_mjx.ars import ARS, Normalizer, ascent_direction
-from hopper_mjx.config import ARSConfig
-from hopper_mjx.env import EnvParams, HopperEnv
+from hopper_mjx.config import ARSConfig, PolicyConfig
+from hopper_mjx.env import OBS_SIZE, EnvParams, HopperEnv
 from hopper_mjx.rollout import device_mesh
+from hopper_mjx.tasks import TaskParams
+from hopper_mjx.warm_start import Start
 
 
 def test_ars_update_reaches_known_optimum_of_quadratic():
@@ -150,3 +152,38 @@ def test_noise_decay_perturbs_by_the_noise_of_the_iteration():
     late = dataclasses.replace(constant.init(0), iteration=jnp.asarray(500, jnp.int32))
     _, deltas, weights, _, _ = jax.jit(constant.perturbations)(late)
     np.testing.assert_allclose(weights[:4], 0.1 * deltas, atol=1e-6)
+
+
+def test_weights_on_inputs_the_task_never_gives_stay_zero_and_change_nothing_else():
+    """A hop task that only hops in place (`distance_m` [0, 0]): ARS zeroes W's columns on the
+    displacement command, in the start and in every search direction, and nothing else changes: the
+    other entries of the directions are the same draws, and the perturbed policies' returns are the
+    same bit for bit with or without those weights (the inputs read zero in every rollout), so the
+    update of every other weight is too (`HopTask.unexercised`)."""
+    hop = TaskParams(name="hop", apex_m=(0.01, 0.03), settle_s=0.0, phase_hz=4.0)
+    env = HopperEnv(EnvParams(horizon_steps=400, drop_height=0.05, task=hop))
+    cfg, policy = ARSConfig(num_directions=4, top_directions=2), PolicyConfig(symmetric=True)
+    size = env.observation_size
+    rng = np.random.default_rng(0)
+    start = Start(3.0 * rng.standard_normal((8, size)), np.zeros(size), np.ones(size), 1.0)
+    idle = [OBS_SIZE + k for k in env.task.unexercised()]
+    kept = [i for i in range(size) if i not in idle]
+    assert [env.interface()["observation"]["order"][i] for i in idle] == ["command_dx_m", "command_dy_m"]
+    frozen = ARS(env, cfg, device_mesh(1), policy=policy)
+    free = ARS(env, cfg, device_mesh(1), policy=policy)
+    free.exercised = None
+    state = frozen.init(0, start)
+    assert np.all(np.asarray(state.weights)[:, idle] == 0.0)
+    np.testing.assert_array_equal(
+        np.asarray(state.weights)[:, kept], start.weights[:, kept].astype(np.float32)
+    )
+    unfrozen = dataclasses.replace(state, weights=jnp.asarray(start.weights, jnp.float32))
+    _, deltas, weights, rngs, conditions = jax.jit(frozen.perturbations)(state)
+    _, free_deltas, free_weights, _, _ = jax.jit(free.perturbations)(unfrozen)
+    assert np.all(np.asarray(deltas)[..., idle] == 0.0) and np.all(np.asarray(free_deltas)[..., idle] != 0.0)
+    np.testing.assert_array_equal(np.asarray(deltas)[..., kept], np.asarray(free_deltas)[..., kept])
+    rollouts = jax.jit(frozen.rollouts)
+    returns = np.asarray(rollouts(state.normalizer, weights, rngs, conditions).returns)
+    free_returns = np.asarray(rollouts(state.normalizer, free_weights, rngs, conditions).returns)
+    np.testing.assert_array_equal(returns, free_returns)
+    assert np.ptp(returns) > 0.0  # the directions differ where it counts
