@@ -272,7 +272,8 @@ def track(
 
     Flight: the foot's clearance above `flight_threshold`. The apex: the first step, while in flight,
     at which the clearance falls from above `apex_min`. The take-off: the last lift-off before it; the
-    touchdown: the first step on the ground after it. The policy alone takes over `takeover_steps`
+    touchdown: the first step on the ground after it; the foot's xy is kept at both and at the last
+    step (`takeoff_xy`, `touchdown_xy`, `last_xy`). The policy alone takes over `takeover_steps`
     after the apex or at the schedule's end. A rollout ends `stand_steps` after its touchdown, or
     `tail_steps` after the schedule's end if it has not hopped, or when it leaves the tilt limits;
     a finished rollout's trackers stay as they were."""
@@ -862,7 +863,7 @@ def main() -> None:
     )
     parser.add_argument("--figure", help="figure (default: the results file's name, .png)")
     parser.add_argument(
-        "--video", help="MP4 of the best native replay (default runs/hop_limit/<results name>.mp4)"
+        "--video", help="MP4 of the best native replay (default: the results file's name, .mp4)"
     )
     parser.add_argument("--no-native", action="store_true", help="skip the native replay")
     parser.add_argument(
@@ -877,7 +878,7 @@ def main() -> None:
     stem = "hop_limit" if args.goal == "height" else f"hop_limit_distance_{args.direction_deg:g}deg"
     args.out = Path(args.out or f"docs/results/{stem}.json")
     args.figure = Path(args.figure or args.out.with_suffix(".png"))
-    args.video = Path(args.video or f"runs/hop_limit/{args.out.stem}.mp4")
+    args.video = Path(args.video or args.out.with_suffix(".mp4"))
     goal = Goal(args.goal, math.radians(args.direction_deg))
     cli.prepare_jax("all")
     wall0 = time.perf_counter()

@@ -347,7 +347,9 @@ env = HopperEnv(from_dict(raw).env)
         "md",
         "## The limit\n\n`experiments/hop_limit.py` searches 1 s schedules of two symmetric channels (bottom "
         "cables, top cables) by the cross-entropy method on batched MJX rollouts, from the robust "
-        "policy's stance, and replays the best natively in float64. Its results file and figure:",
+        "policy's stance, and replays the best natively in float64. Its results file and figure, then "
+        "the longest single hop toward an edge (0 deg) and a corner (45 deg), searched with the same "
+        "two channels tilted toward the direction as well:",
     ),
     (
         "code",
@@ -357,6 +359,10 @@ for row in study["rows"]:
     print(dict(zip(study["columns"][:6], row[:6], strict=True)))
 print(f"the evaluation's heights are fractions of {HOP_LIMIT_M * 1e3:.1f} mm")
 display(Image(filename=str(root / "docs" / "results" / "hop_limit.png"), width=520))
+for direction in ("0deg", "45deg"):
+    far = json.loads((root / "docs" / "results" / f"hop_limit_distance_{direction}.json").read_text())
+    for row in far["rows"]:
+        print(direction, dict(zip(far["columns"][:5], row[:5], strict=True)))
 """,
     ),
     (
