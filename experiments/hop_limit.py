@@ -84,6 +84,9 @@ TRACE_FIELDS = 20
 """A traced step: foot clearance, frame COM height, the 8 rest lengths, the 8 cable tensions, the
 foot's world x and y."""
 
+POSITIONS = ("takeoff_xy", "touchdown_xy", "last_xy")
+"""The foot positions (world xy) a rollout's trackers keep: at take-off, at touchdown, at the last step."""
+
 Rollouts = Callable[[np.ndarray], tuple[dict[str, np.ndarray], np.ndarray | None]]
 """(parameter rows) -> (their trackers, their traces or None)."""
 
@@ -127,6 +130,17 @@ class Protocol:
         )
 
 
+def along_mm(xy: Any, stance: dict[str, Any], way: np.ndarray) -> np.ndarray:
+    """The foot's displacement (mm) along the world xy direction `way`, from the stance to the
+    positions `xy` (..., 2)."""
+    return 1000.0 * (np.asarray(xy) - np.asarray(stance["foot_xy"])) @ way
+
+
+def traced_steps(trace: np.ndarray) -> int:
+    """How many steps of a rollout's trace were recorded (the rest stay zero)."""
+    return int(np.max(np.flatnonzero(np.any(trace != 0.0, axis=1)))) + 1
+
+
 @dataclasses.dataclass(frozen=True)
 class Goal:
     """What the search maximises: the apex ("height") or the hop's length along `direction` (radians
@@ -140,12 +154,6 @@ class Goal:
         angle = float(task.yaw(np.asarray(qpos, np.float64), np)) + self.direction
         return np.array([math.cos(angle), math.sin(angle)])
 
-    def along_mm(
-        self, t: dict[str, np.ndarray], key: str, stance: dict[str, Any], way: np.ndarray
-    ) -> np.ndarray:
-        """The foot's displacement (mm) along `way` from the stance to the tracked position `key`."""
-        return 1000.0 * (np.asarray(t[key]) - np.asarray(stance["foot_xy"])) @ way
-
     def score_mm(self, t: dict[str, np.ndarray], stance: dict[str, Any], way: np.ndarray) -> np.ndarray:
         """The search's score (mm), less FALL_PENALTY_MM for a rollout that did not stay up to its end:
         the peak foot clearance, or the displacement at touchdown (at the end, less
@@ -157,8 +165,8 @@ class Goal:
         hopped = t["touchdown"] >= 0
         moved = np.where(
             hopped,
-            self.along_mm(t, "touchdown_xy", stance, way),
-            self.along_mm(t, "last_xy", stance, way) - NO_HOP_PENALTY_MM,
+            along_mm(t["touchdown_xy"], stance, way),
+            along_mm(t["last_xy"], stance, way) - NO_HOP_PENALTY_MM,
         )
         return moved - fall
 
@@ -256,9 +264,7 @@ def start_tracks(m: dict[str, Any], shape: tuple[int, ...], p: Protocol, xp: Any
         "ground_elastic": full(m["elastic"], f),
         "elastic_last": full(m["elastic"], f),
         "takeoff_elastic": full(0.0, f),
-        "takeoff_xy": xp.broadcast_to(m["foot_xy"], (*shape, 2)).astype(f),
-        "touchdown_xy": xp.broadcast_to(m["foot_xy"], (*shape, 2)).astype(f),
-        "last_xy": xp.broadcast_to(m["foot_xy"], (*shape, 2)).astype(f),
+        **{key: xp.broadcast_to(m["foot_xy"], (*shape, 2)).astype(f) for key in POSITIONS},
         "end": full(p.max_steps, i),
         "upright": full(0, i),
         "finished": full(False, b),
@@ -536,12 +542,13 @@ def cached_search(
 
 
 def summary(
-    t: dict[str, Any], i: int, m0: dict[str, Any], measures: Measures, goal: Goal, way: np.ndarray
+    t: dict[str, Any], i: int, m0: dict[str, Any], measures: Measures, way: np.ndarray
 ) -> dict[str, Any]:
     """One rollout's numbers (row i of the trackers); displacements along the world direction `way`
     and across it (to its left)."""
     hopped = t["touchdown"][i] >= 0
     flight = float(t["touchdown"][i] - t["takeoff"][i]) if hopped and t["takeoff"][i] >= 0 else None
+    touchdown = along_mm(t["touchdown_xy"][i], m0, way)
     return {
         "clearance_mm": 1000.0 * float(t["peak"][i]),
         "stance_clearance_mm": 1000.0 * float(m0["clear"]),
@@ -556,12 +563,10 @@ def summary(
         "elastic_peak_j": float(t["ground_elastic"][i]),
         "elastic_stance_j": float(m0["elastic"]),
         "elastic_takeoff_j": float(t["takeoff_elastic"][i]),
-        "along_touchdown_mm": float(goal.along_mm(t, "touchdown_xy", m0, way)[i]),
-        "along_flight_mm": float(
-            goal.along_mm(t, "touchdown_xy", m0, way)[i] - goal.along_mm(t, "takeoff_xy", m0, way)[i]
-        ),
-        "along_end_mm": float(goal.along_mm(t, "last_xy", m0, way)[i]),
-        "across_touchdown_mm": float(goal.along_mm(t, "touchdown_xy", m0, np.array([-way[1], way[0]]))[i]),
+        "along_touchdown_mm": float(touchdown),
+        "along_flight_mm": float(touchdown - along_mm(t["takeoff_xy"][i], m0, way)),
+        "along_end_mm": float(along_mm(t["last_xy"][i], m0, way)),
+        "across_touchdown_mm": float(along_mm(t["touchdown_xy"][i], m0, np.array([-way[1], way[0]]))),
         "stood": bool(hopped and t["upright"][i] >= t["end"][i]),
         "upright_ms": int(t["upright"][i]),
     }
@@ -578,8 +583,8 @@ def native_replay(
     settle: int,
 ) -> tuple[dict[str, np.ndarray], dict[str, Any], np.ndarray, np.ndarray]:
     """The schedules `thetas` natively in float64, each from its own drop (the MJX start of `key`)
-    and settle under the policy: (trackers, stance measures of row 0 and its qpos, traces, every
-    row's qpos at every step from the stance)."""
+    and settle under the policy: (trackers, stance measures of row 0, traces, every row's qpos at
+    every step from the stance)."""
     n = len(thetas)
     start = env.reset(key)
     qpos, qvel = np.asarray(start.data.qpos, np.float64), np.asarray(start.data.qvel, np.float64)
@@ -627,7 +632,7 @@ def native_replay(
         run.alive &= ~t["finished"]
         run.sense(stepped)
     stance = {k_: float(v[0]) for k_, v in m0.items() if np.ndim(v) == 1}
-    stance |= {"foot_xy": m0["foot_xy"][0].tolist(), "qpos": poses[0, 0].tolist()}
+    stance["foot_xy"] = m0["foot_xy"][0].tolist()
     return t, stance, traces, poses
 
 
@@ -648,7 +653,7 @@ def video(env: HopperEnv, result: dict[str, Any], path: Path) -> None:
     time at 25 fps, the camera fixed on the stance's foot so that a hop's travel shows."""
     every = 40
     trace = result["native_trace"]
-    steps = int(np.max(np.flatnonzero(np.any(trace != 0.0, axis=1)))) + 1
+    steps = traced_steps(trace)
     poses, rest = result["native_poses"][1 : steps + 1 : every], trace[:steps:every, 2:10]
     x, y = result["native_stance"]["foot_xy"]
     camera = Camera(distance=0.6, elevation=-3.0, lookat=(float(x), float(y), 0.12))
@@ -690,15 +695,14 @@ def figure(
     way_axis = axes[0].twinx() if goal.name == "distance" else None
     for engine, style in zip(engines, ("-", "--"), strict=False):
         trace, s = res[f"{engine}_trace"], res[engine]
-        end = min(int(np.max(np.flatnonzero(np.any(trace != 0.0, axis=1)))) + 1, shown)
+        end = min(traced_steps(trace), shown)
         ms = np.arange(1, end + 1)
         clear = 1000.0 * trace[:end, 0]
         stood = "stood" if s["stood"] else "did not stand"
         label = f"{engine}: apex {s['clearance_mm']:.1f} mm at {s['apex_ms']} ms; {stood} {stand_s:g} s"
         axes[0].plot(ms, clear, style, color="k", lw=1.2, label=label)
         if way_axis is not None:
-            stance = res[f"{engine}_stance"]
-            along = 1000.0 * (trace[:end, 18:20] - np.asarray(stance["foot_xy"])) @ res[f"{engine}_way"]
+            along = along_mm(trace[:end, 18:20], res[f"{engine}_stance"], res[f"{engine}_way"])
             way_axis.plot(
                 ms,
                 along,
@@ -941,7 +945,7 @@ def main() -> None:
             }
         search_s = first["search_s"] + (found["search_s"] if args.refine_rounds > 0 else 0.0)
         t, traces = check(found["candidates"])
-        sums = [summary(t, i, m0, measures, goal, way) for i in range(len(found["candidates"]))]
+        sums = [summary(t, i, m0, measures, way) for i in range(len(found["candidates"]))]
         standing = [i for i, s in enumerate(sums) if s["stood"]]
         pick = max(standing, key=lambda i: goal.measure_mm(sums[i])) if standing else 0
         print(
@@ -967,9 +971,9 @@ def main() -> None:
             env, policy, key, thetas, a_stance_np, mix, check_p, settle
         )
         print(f"native replay of {len(thetas)} schedules: {time.perf_counter() - t0:.1f} s", flush=True)
-        way_native = goal.world_direction(env, np.asarray(m_native.pop("qpos")))
+        way_native = goal.world_direction(env, poses[0, 0])
         for i, seed in enumerate(args.seeds):
-            results[seed]["native"] = summary(t, i, m_native, measures, goal, way_native)
+            results[seed]["native"] = summary(t, i, m_native, measures, way_native)
             results[seed]["native_trace"] = traces[i]
             results[seed]["native_poses"] = poses[i]
             results[seed]["native_stance"] = m_native
